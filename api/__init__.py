@@ -1,0 +1,1 @@
+"""meshbake's HTTP layer: FastAPI routers and the dashboard. It calls `service`."""

@@ -1,0 +1,98 @@
+"""The in-memory mesh every stage works on: a struct of arrays, triangles only, attributes per corner.
+
+Per-corner UVs and normals keep seams and hard edges exact without any vertex splitting.
+UVs follow the OBJ convention (v = 0 at the bottom of the image); the glTF reader flips on load.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(eq=False)
+class Material:
+    """What the transfer maps sample. Textures are decoded lazily: (H, W, 4) uint8, or None."""
+
+    name: str = ""
+    base_color: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)  # linear
+    base_color_texture: object = None  # path or array; see baker.io.images
+    metallic: float = 0.0
+    roughness: float = 1.0
+    metallic_roughness_texture: object = None  # glTF: G = roughness, B = metallic
+    emissive: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    emissive_texture: object = None
+    opacity: float = 1.0
+
+
+@dataclass(eq=False)
+class Mesh:
+    positions: np.ndarray  # (V, 3) float64
+    triangles: np.ndarray  # (T, 3) int32, indices into positions
+    corner_normals: np.ndarray  # (T, 3, 3) float32, unit length
+    corner_uvs: np.ndarray | None = None  # (T, 3, 2) float64, v up
+    corner_colors: np.ndarray | None = None  # (T, 3, 4) float32, linear
+    face_ids: np.ndarray | None = None  # (T,) int32: source polygon; a quad's two triangles share one id
+    mesh_ids: np.ndarray | None = None  # (T,) int32 into mesh_names
+    material_ids: np.ndarray | None = None  # (T,) int32 into materials
+    mesh_names: list[str] = field(default_factory=lambda: ["mesh"])
+    materials: list[Material] = field(default_factory=lambda: [Material()])
+    source: str = ""
+    stats: dict = field(default_factory=dict)  # loader counts: degenerate_dropped, ngons_triangulated, ...
+
+    def __post_init__(self):
+        t = len(self.triangles)
+        if self.face_ids is None:
+            self.face_ids = np.arange(t, dtype=np.int32)
+        if self.mesh_ids is None:
+            self.mesh_ids = np.zeros(t, np.int32)
+        if self.material_ids is None:
+            self.material_ids = np.zeros(t, np.int32)
+
+    @property
+    def triangle_count(self) -> int:
+        return len(self.triangles)
+
+    def corner_positions(self) -> np.ndarray:
+        """(T, 3, 3) float64."""
+        return self.positions[self.triangles]
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        used = self.positions[np.unique(self.triangles)] if len(self.triangles) else self.positions
+        return used.min(axis=0), used.max(axis=0)
+
+    def diagonal(self) -> float:
+        lo, hi = self.bounds()
+        return float(np.linalg.norm(hi - lo))
+
+
+def face_normals(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Unnormalised (T, 3) face normals: cross(e01, e02), length twice the area."""
+    p = positions[triangles]
+    return np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+
+
+def smooth_normals(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Per-corner smooth normals, each face's unit normal weighted by its corner angle (Blender's rule).
+
+    Corners are grouped by position index, so split UVs do not split the normal. Returns (T, 3, 3) float32.
+    """
+    p = positions[triangles].astype(np.float64)
+    fn = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    length = np.linalg.norm(fn, axis=1, keepdims=True)
+    fn = np.divide(fn, length, out=np.zeros_like(fn), where=length > 0)
+    vertex = np.zeros((len(positions), 3))
+    for c in range(3):
+        a = p[:, (c + 1) % 3] - p[:, c]
+        b = p[:, (c + 2) % 3] - p[:, c]
+        la = np.linalg.norm(a, axis=1)
+        lb = np.linalg.norm(b, axis=1)
+        denom = la * lb
+        cos = np.divide((a * b).sum(1), denom, out=np.ones_like(denom), where=denom > 0)
+        angle = np.arccos(np.clip(cos, -1.0, 1.0))
+        w = fn * angle[:, None]
+        for axis in range(3):  # bincount is an order of magnitude faster than np.add.at
+            vertex[:, axis] += np.bincount(triangles[:, c], w[:, axis], minlength=len(positions))
+    length = np.linalg.norm(vertex, axis=1, keepdims=True)
+    vertex = np.divide(vertex, length, out=np.zeros_like(vertex), where=length > 0)
+    return vertex[triangles].astype(np.float32)
