@@ -1,17 +1,33 @@
-"""The bake, stage by stage. (Being written: signatures are the contract other layers build on.)"""
+"""The bake, stage by stage: voxelize → tangents → fragment → raycast → shade → accumulate → fill → encode.
+
+Every stage is a plain function over numpy arrays with numba kernels inside. Big maps run in bands of texel rows,
+so the fragment and hit arrays stay bounded whatever the map size.
+"""
 from __future__ import annotations
 
+import json
+import math
+import os
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
+from . import __version__
+from .errors import Canceled, MeshError, SettingsError
 from .mesh import Mesh
-from .settings import BakeSettings
+from .settings import BakeSettings, default_distance
 
 Progress = Callable[[str, float], None]  # (stage name, fraction of the whole bake 0..1)
 CancelCheck = Callable[[], bool]  # returns True when the bake should stop; bake raises baker.errors.Canceled
+
+MAX_FRAGMENTS_PER_BAND = 1 << 22  # about 100 MB of fragment, hit and value arrays per band
+CHUNK = 1 << 20  # fragments per kernel call: the grain of progress reports and cancel checks
+FLAT_TANGENT = (0.5, 0.5, 1.0)  # empty texels of a tangent-space map, as Blender writes them
+EXTENSIONS = {"png8": "png", "png16": "png", "exr": "exr"}
+MAP_KINDS = {"normal": ("png16", "linear"), "miss": ("png8", "linear")}
 
 
 @dataclass
@@ -27,18 +43,243 @@ class BakeResult:
     report: dict = field(default_factory=dict)  # JSON-able: stages, grid, rays, settings, versions
 
 
+def _ray_distances(low: Mesh, settings: BakeSettings) -> tuple[float, float]:
+    diagonal = low.diagonal()
+    front = settings.front if settings.front is not None else default_distance(diagonal)
+    back = settings.back if settings.back is not None else front
+    if not (front + back > 0):
+        raise SettingsError("front + back must be greater than 0, or rays have no length", field="front")
+    return float(front), float(back)
+
+
+def _check_inputs(low: Mesh, high: Mesh, cage: Mesh | None) -> None:
+    if low.corner_uvs is None:
+        raise MeshError(f"{low.source or 'the low-poly mesh'} has no UVs: the low-poly mesh needs a UV layout")
+    if low.triangle_count == 0:
+        raise MeshError(f"{low.source or 'the low-poly mesh'} has no triangles")
+    if high.triangle_count == 0:
+        raise MeshError(f"{high.source or 'the high-poly mesh'} has no triangles")
+    if cage is not None and (len(cage.positions) != len(low.positions)
+                             or not np.array_equal(cage.triangles, low.triangles)):
+        raise MeshError(
+            f"the cage does not match the low-poly mesh: it has {len(cage.positions)} vertices and "
+            f"{cage.triangle_count} triangles, the low-poly mesh {len(low.positions)} and {low.triangle_count}, "
+            "with the same triangles in the same order", field="cage")
+
+
+def _frame(low: Mesh, settings: BakeSettings, prof) -> tuple[np.ndarray, np.ndarray]:
+    if settings.space != "tangent":
+        return np.zeros((1, 3, 3), np.float32), np.ones((1, 3), np.float32)
+    from .tangents import compute_tangents
+
+    with prof.stage("Tangents", low.triangle_count):
+        tangents, signs = compute_tangents(low, settings.tangents)
+    return np.ascontiguousarray(tangents, np.float32), np.ascontiguousarray(signs, np.float32)
+
+
+def _bands(corner_uvs: np.ndarray, width: int, height: int, sub: int) -> list[tuple[int, int]]:
+    """Row bands whose fragment counts stay under MAX_FRAGMENTS_PER_BAND (estimated from UV area)."""
+    from .fragment import uv_area_texels
+
+    estimate = float(np.nansum(uv_area_texels(corner_uvs, width, height))) * sub * sub * 1.2 + 1
+    n = max(1, math.ceil(estimate / MAX_FRAGMENTS_PER_BAND))
+    rows = math.ceil(height / n)
+    return [(r, min(r + rows, height)) for r in range(0, height, rows)]
+
+
 def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = None,
          progress: Progress | None = None, cancel: CancelCheck | None = None) -> BakeResult:
-    raise NotImplementedError
+    """Bake the maps of `settings` from high onto low's UV layout."""
+    from .accumulate import new_buffer, accumulate, resolve_normals
+    from .fragment import fragment
+    from .raycast import cast_samples
+    from .report import Profile
+    from .shade import shade_normals
+    from .voxelize import voxelize
+
+    prof = Profile()
+    report_progress = progress or (lambda stage, fraction: None)
+
+    def check_cancel():
+        if cancel is not None and cancel():
+            raise Canceled("the bake was canceled")
+
+    _check_inputs(low, high, cage)
+    front, back = _ray_distances(low, settings)
+    width, height = settings.size
+    sub = int(round(math.sqrt(settings.samples)))
+    report_progress("voxelize", 0.0)
+    with prof.stage("VoxelizeMesh", high.triangle_count):
+        grid = voxelize(high.positions, high.triangles, settings.grid)
+    check_cancel()
+    tangents, signs = _frame(low, settings, prof)
+    low_corners = np.ascontiguousarray(low.corner_positions(), np.float64)
+    low_normals = np.ascontiguousarray(low.corner_normals, np.float32)
+    high_normals = np.ascontiguousarray(high.corner_normals, np.float32)
+    cage_corners = None
+    if cage is not None:
+        cage_corners = np.ascontiguousarray(cage.corner_positions(), np.float64)
+    elif settings.cage_offset is not None:
+        from .mesh import smooth_normals
+
+        push = smooth_normals(low.positions, low.triangles)  # averaged across hard edges: no gaps at splits
+        cage_corners = low_corners + settings.cage_offset * push.astype(np.float64)
+
+    buffer, coverage = new_buffer(width * height)
+    rays = hits = fragments_total = 0
+    bands = _bands(low.corner_uvs, width, height, sub)
+    with prof.stage("GenerateNormalMap"):
+        for band_index, (r0, r1) in enumerate(bands):
+            with prof.stage("FragmentTriangle", low.triangle_count):
+                frags = fragment(low.corner_uvs, width, height, sub, (r0, r1))
+            fragments_total += len(frags)
+            values = np.empty((len(frags), buffer.shape[1]), np.float32)
+            for start in range(0, len(frags), CHUNK):
+                check_cancel()
+                part = _slice(frags, start, start + CHUNK)
+                with prof.stage("RayCastVoxelGrid", len(part)):
+                    hit_tri, hit_bary, _ = cast_samples(grid, settings.rays, part, low_corners, low_normals,
+                                                        cage_corners, front, back, settings.ignore_backfaces)
+                with prof.stage("ShadeNormals", len(part)):
+                    shade_normals(hit_tri, hit_bary, part, high_normals, low_normals, tangents, signs,
+                                  settings.space, settings.bitangent == "per-vertex", settings.green_up,
+                                  values[start:start + CHUNK])
+                rays += int(np.count_nonzero(part.texel >= 0))
+                hits += int(np.count_nonzero(hit_tri >= 0))
+                done = (band_index + (start + len(part)) / max(len(frags), 1)) / len(bands)
+                report_progress("raycast", 0.05 + 0.8 * done)
+            with prof.stage("Accumulate", len(frags)):
+                accumulate(frags, values, buffer, coverage)
+            del frags, values
+    check_cancel()
+    report_progress("fill", 0.9)
+    images = {}
+    with prof.stage("ConvertTo32BitNormalized", 1):
+        normals = resolve_normals(buffer).reshape(height, width, 3)
+        covered = (buffer[:, 3] > 0).reshape(height, width)
+        encoded = normals * 0.5 + 0.5
+        background = FLAT_TANGENT if settings.space == "tangent" else (0.0, 0.0, 0.0)
+        encoded[~covered] = background
+    with prof.stage("FilterUncastPixels", 1):
+        encoded = _fill(encoded, covered, settings)
+    images["normal"] = encoded
+    if "miss" in settings.maps:
+        images["miss"] = ((coverage > 0) & (buffer[:, 3] <= 0)).reshape(height, width, 1).astype(np.float32)
+    report_progress("encode", 0.95)
+    report = {
+        "baker": "meshbake " + __version__,
+        "size": [width, height],
+        "settings": settings.model_dump(mode="json"),
+        "front": front,
+        "back": back,
+        "rays_rule": settings.rays,
+        "tangents": {"algorithm": settings.tangents if settings.space == "tangent" else None,
+                     "bitangent": settings.bitangent, "triangulation": "fan (0,1,2), (0,2,3), ...",
+                     "green": "up" if settings.green_up else "down"},
+        "meshes": {name: _mesh_info(m) for name, m in (("low", low), ("high", high), ("cage", cage)) if m},
+        "grid": grid.stats(),
+        "fragments": fragments_total,
+        "bands": len(bands),
+        "rays": {"cast": rays, "hits": hits, "misses": rays - hits},
+        "coverage": {"texels_covered": int(covered.sum()),
+                     "texels_missed": int(((coverage > 0) & (buffer[:, 3] <= 0)).sum())},
+        "threads": _threads(),
+        "stages": prof.as_list(),
+        "total_s": round(prof.measured(), 6),
+    }
+    return BakeResult(images, report)
+
+
+def _slice(frags, a: int, b: int):
+    from .fragment import Fragments
+
+    return Fragments(frags.texel[a:b], frags.area[a:b], frags.triangle[a:b], frags.bary[a:b])
+
+
+def _fill(encoded: np.ndarray, covered: np.ndarray, settings: BakeSettings) -> np.ndarray:
+    if not settings.fill and settings.padding == 0:
+        return encoded
+    from .fill import fill_all, pad
+
+    if settings.fill:
+        return fill_all(encoded, covered)
+    if settings.padding > 0:
+        out, _ = pad(encoded, covered, settings.padding)
+        return out
+    return encoded
+
+
+def _mesh_info(mesh: Mesh) -> dict:
+    return {"source": os.path.basename(mesh.source) if mesh.source else "", "triangles": mesh.triangle_count,
+            "vertices": int(len(mesh.positions)), **{k: v for k, v in mesh.stats.items()
+                                                     if isinstance(v, (int, float, str))}}
+
+
+def _threads() -> int:
+    import numba
+
+    return int(numba.get_num_threads())
+
+
+def map_format(settings: BakeSettings, name: str) -> tuple[str, str]:
+    """(format, colour space) a map is written in."""
+    default, colorspace = MAP_KINDS.get(name, ("png8", "linear"))
+    return settings.format or default, colorspace
+
+
+def write_outputs(result: BakeResult, outdir: str | Path, settings: BakeSettings) -> list[OutputFile]:
+    """Write every map as OUTDIR/<map>.<ext>, and report.json."""
+    from .encode import write_image
+
+    out = Path(outdir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    for name, image in result.images.items():
+        fmt, colorspace = map_format(settings, name)
+        path = out / f"{name}.{EXTENSIONS[fmt]}"
+        t0 = time.perf_counter()
+        write_image(path, image, fmt, colorspace)
+        result.report.setdefault("encode_s", {})[name] = round(time.perf_counter() - t0, 6)
+        files.append(OutputFile(name, fmt, path))
+    report_path = out / "report.json"
+    report_path.write_text(json.dumps(result.report, indent=2))
+    files.append(OutputFile("report", "json", report_path))
+    return files
 
 
 def bake_files(low: str | Path, high: str | Path, outdir: str | Path, settings: BakeSettings, *,
                cage: str | Path | None = None, progress: Progress | None = None,
                cancel: CancelCheck | None = None) -> tuple[dict, list[OutputFile]]:
     """Load, bake, write every map and report.json into outdir. Returns (report, outputs)."""
-    raise NotImplementedError
+    from .io import load_mesh
+
+    t0 = time.perf_counter()
+    if progress:
+        progress("load", 0.0)
+    low_mesh = load_mesh(low, require_uvs=True, role="low")
+    high_mesh = load_mesh(high, role="high")
+    cage_mesh = load_mesh(cage, role="cage") if cage is not None else None
+    load_s = time.perf_counter() - t0
+    result = bake(low_mesh, high_mesh, settings, cage=cage_mesh, progress=progress, cancel=cancel)
+    result.report["stages"].insert(0, {"stage": "LoadMeshes", "count": 2 + (cage is not None),
+                                       "self_s": round(load_s, 6), "total_s": round(load_s, 6), "depth": 0})
+    outputs = write_outputs(result, outdir, settings)
+    result.report["total_s"] = round(time.perf_counter() - t0, 6)
+    (Path(outdir) / "report.json").write_text(json.dumps(result.report, indent=2))
+    if progress:
+        progress("done", 1.0)
+    return result.report, outputs
 
 
 def warm_up() -> None:
     """Compile or load every kernel from the cache with a tiny bake, so the first real job starts at once."""
-    raise NotImplementedError
+    from .mesh import smooth_normals
+
+    positions = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], np.float64)
+    triangles = np.array([[0, 1, 2], [0, 2, 3]], np.int32)
+    uvs = positions[triangles][..., :2].copy()
+    quad = Mesh(positions, triangles, smooth_normals(positions, triangles), uvs, source="warm-up")
+    for space in ("tangent", "object"):
+        for rays in ("outside-in", "nearest"):
+            bake(quad, quad, BakeSettings(size=8, space=space, rays=rays, front=0.1, back=0.1))
+    bake(quad, quad, BakeSettings(size=8, front=0.1, back=0.1, fill=True, samples=4, cage_offset=0.05))

@@ -1,0 +1,72 @@
+"""Stage 6: the seed's float accumulation buffer, H·W × (4 + 3n), weighted by fragment area.
+
+Channels 0-2 hold the normal, channel 3 the weight (the summed area of samples that hit), and each further map
+three channels. Normals are normalised at resolve time, every other channel is divided by the weight.
+
+The sum runs over the fragment list in one thread: no two threads ever add into the same texel, and the result
+is the same on any number of cores.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+WEIGHT = 3
+
+
+def new_buffer(texels: int, maps: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The (texels, 4 + 3·maps) accumulation buffer and the (texels,) coverage of every fragment, hit or not."""
+    return np.zeros((texels, 4 + 3 * maps), np.float32), np.zeros(texels, np.float32)
+
+
+@njit(cache=True, nogil=True)
+def _accumulate(texel, area, values, first_texel, buffer, coverage):
+    channels = values.shape[1]
+    for f in range(texel.shape[0]):
+        p = texel[f] - first_texel
+        if texel[f] < 0:
+            continue
+        a = area[f]
+        coverage[p] += a
+        if values[f, WEIGHT] > 0.0:
+            for c in range(channels):
+                buffer[p, c] += a * values[f, c]
+
+
+def accumulate(frags, values: np.ndarray, buffer: np.ndarray, coverage: np.ndarray, first_texel: int = 0) -> None:
+    """Add area · value of every fragment into the buffer; texel indices are offset by first_texel (for tiles)."""
+    if values.shape[0] != len(frags.texel) or values.shape[1] != buffer.shape[1]:
+        raise ValueError("values must be (fragments, buffer channels)")
+    _accumulate(frags.texel, frags.area, values, int(first_texel), buffer, coverage)
+
+
+@njit(cache=True, nogil=True, parallel=False)
+def _resolve_normals(buffer, out):
+    for p in range(buffer.shape[0]):
+        x = buffer[p, 0]
+        y = buffer[p, 1]
+        z = buffer[p, 2]
+        length = np.sqrt(x * x + y * y + z * z)
+        if buffer[p, WEIGHT] > 0.0 and length > 0.0:
+            out[p, 0] = x / length
+            out[p, 1] = y / length
+            out[p, 2] = z / length
+        else:
+            out[p, 0] = 0.0
+            out[p, 1] = 0.0
+            out[p, 2] = 0.0
+
+
+def resolve_normals(buffer: np.ndarray) -> np.ndarray:
+    """Unit normals (texels, 3) float32 from the summed channels 0-2; zero where nothing hit."""
+    out = np.empty((buffer.shape[0], 3), np.float32)
+    _resolve_normals(buffer, out)
+    return out
+
+
+def resolve_channels(buffer: np.ndarray, first: int, count: int = 3) -> np.ndarray:
+    """Weighted mean of channels [first, first + count): sum divided by the weight; zero where nothing hit."""
+    weight = buffer[:, WEIGHT:WEIGHT + 1]
+    out = np.zeros((buffer.shape[0], count), np.float32)
+    np.divide(buffer[:, first:first + count], weight, out=out, where=weight > 0)
+    return out

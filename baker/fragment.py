@@ -1,0 +1,221 @@
+"""Stage 5: exact texel fragments. Each low-poly triangle is clipped in UV space against texel rows, then columns.
+
+A fragment is one (triangle, texel) piece: its exact area in texels, and the barycentrics of its centroid, from
+which the bake interpolates position, normal and tangent frame. With `samples` S = s² the same clipping runs on a
+grid s times finer: each sub-texel piece is one stratified sample, weighted by its exact area, and accumulates into
+its parent texel.
+
+Texel space: x = u·W, y = (1 − v)·H, so row 0 is the top of the image (v = 1).
+
+Parallel without races: pass one counts each triangle's fragments exactly (a band clip per row gives the columns a
+convex slice covers), a prefix sum places them, and pass two writes each triangle's fragments into its own range.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit, prange
+
+MAX_VERTS = 10  # a triangle clipped to a band, then to a column, has at most 7 vertices
+
+
+@dataclass
+class Fragments:
+    texel: np.ndarray  # (F,) int64, y·W + x of the parent texel; -1 for a zero-area piece (skipped)
+    area: np.ndarray  # (F,) float32, in texels (a sub-texel piece's area is divided by s²)
+    triangle: np.ndarray  # (F,) int32, low-poly triangle
+    bary: np.ndarray  # (F, 2) float32, centroid weights of the triangle's vertices 1 and 2
+
+    def __len__(self) -> int:
+        return len(self.texel)
+
+
+def texel_coordinates(corner_uvs: np.ndarray, width: int, height: int, sub: int = 1) -> np.ndarray:
+    """(T, 3, 2) UVs to (T, 3, 2) float64 positions in a texel grid `sub` times finer than width × height."""
+    xy = np.empty(corner_uvs.shape, np.float64)
+    xy[..., 0] = corner_uvs[..., 0] * (width * sub)
+    xy[..., 1] = (1.0 - corner_uvs[..., 1]) * (height * sub)
+    return xy
+
+
+def fragment(corner_uvs: np.ndarray, width: int, height: int, sub: int = 1,
+             rows: tuple[int, int] | None = None) -> Fragments:
+    """Fragments of every triangle over the texel rows [rows[0], rows[1]) of the image (default: all).
+
+    Triangles with zero or non-finite UV area produce nothing.
+    """
+    if not (width >= 1 and height >= 1 and sub >= 1):
+        raise ValueError("width, height and sub must be positive")
+    corner_uvs = np.ascontiguousarray(corner_uvs, np.float64)
+    if corner_uvs.ndim != 3 or corner_uvs.shape[1:] != (3, 2):
+        raise ValueError("corner_uvs must be (T, 3, 2)")
+    r0, r1 = rows if rows is not None else (0, height)
+    if not (0 <= r0 <= r1 <= height):
+        raise ValueError(f"rows {rows} out of range for height {height}")
+    xy = texel_coordinates(corner_uvs, width, height, sub)
+    gw, y0, y1 = width * sub, r0 * sub, r1 * sub
+    counts = _count(xy, gw, y0, y1)
+    starts = np.zeros(len(xy) + 1, np.int64)
+    np.cumsum(counts, out=starts[1:])
+    n = int(starts[-1])
+    out = Fragments(np.empty(n, np.int64), np.empty(n, np.float32), np.empty(n, np.int32),
+                    np.empty((n, 2), np.float32))
+    _write(xy, gw, y0, y1, sub, width, starts, out.texel, out.area, out.triangle, out.bary)
+    return out
+
+
+def uv_area_texels(corner_uvs: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Each triangle's unsigned UV area in texels."""
+    xy = texel_coordinates(np.asarray(corner_uvs, np.float64), width, height)
+    e1 = xy[:, 1] - xy[:, 0]
+    e2 = xy[:, 2] - xy[:, 0]
+    return 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+
+
+@njit(cache=True, inline="always")
+def _clip(src, n, dst, axis, value, keep_above):
+    """Sutherland-Hodgman clip of the convex polygon src[:n] against axis >= value (or <= value). Returns count."""
+    m = 0
+    for i in range(n):
+        j = (i + 1) % n
+        a = src[i, axis] - value
+        b = src[j, axis] - value
+        if not keep_above:
+            a = -a
+            b = -b
+        if a >= 0.0:
+            dst[m, 0] = src[i, 0]
+            dst[m, 1] = src[i, 1]
+            m += 1
+        if (a >= 0.0) != (b >= 0.0):
+            f = a / (a - b)
+            dst[m, 0] = src[i, 0] + f * (src[j, 0] - src[i, 0])
+            dst[m, 1] = src[i, 1] + f * (src[j, 1] - src[i, 1])
+            dst[m, axis] = value  # exactly on the boundary
+            m += 1
+    return m
+
+
+@njit(cache=True, inline="always")
+def _area_centroid(p, n):
+    """Signed area and centroid of polygon p[:n] (shoelace)."""
+    a = 0.0
+    cx = 0.0
+    cy = 0.0
+    for i in range(n):
+        j = (i + 1) % n
+        c = p[i, 0] * p[j, 1] - p[j, 0] * p[i, 1]
+        a += c
+        cx += (p[i, 0] + p[j, 0]) * c
+        cy += (p[i, 1] + p[j, 1]) * c
+    a *= 0.5
+    if a != 0.0:
+        return a, cx / (6.0 * a), cy / (6.0 * a)
+    return 0.0, p[0, 0], p[0, 1]
+
+
+@njit(cache=True, inline="always")
+def _valid(tri):
+    e1x = tri[1, 0] - tri[0, 0]
+    e1y = tri[1, 1] - tri[0, 1]
+    e2x = tri[2, 0] - tri[0, 0]
+    e2y = tri[2, 1] - tri[0, 1]
+    det = e1x * e2y - e1y * e2x
+    return abs(det) > 0.0 and abs(det) < math.inf
+
+
+@njit(cache=True, inline="always")
+def _band(tri, poly, band, j):
+    """The triangle clipped to the row band [j, j+1]: vertex count in band[:m]."""
+    for k in range(3):
+        poly[k, 0] = tri[k, 0]
+        poly[k, 1] = tri[k, 1]
+    m = _clip(poly, 3, band, 1, float(j), True)
+    return _clip(band, m, poly, 1, float(j + 1), False)
+
+
+@njit(cache=True, inline="always")
+def _row_range(tri, y0, y1):
+    lo = min(tri[0, 1], tri[1, 1], tri[2, 1])
+    hi = max(tri[0, 1], tri[1, 1], tri[2, 1])
+    return max(int(math.floor(lo)), y0), min(int(math.ceil(hi)), y1)
+
+
+@njit(cache=True, inline="always")
+def _col_range(poly, m, gw):
+    lo = math.inf
+    hi = -math.inf
+    for k in range(m):
+        lo = min(lo, poly[k, 0])
+        hi = max(hi, poly[k, 0])
+    return max(int(math.floor(lo)), 0), min(int(math.ceil(hi)), gw)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _count(xy, gw, y0, y1):
+    n = xy.shape[0]
+    counts = np.zeros(n, np.int64)
+    for t in prange(n):
+        tri = xy[t]
+        if not _valid(tri):
+            continue
+        poly = np.empty((MAX_VERTS, 2))
+        band = np.empty((MAX_VERTS, 2))
+        ja, jb = _row_range(tri, y0, y1)
+        c = 0
+        for j in range(ja, jb):
+            m = _band(tri, poly, band, j)
+            if m >= 3:
+                ia, ib = _col_range(poly, m, gw)
+                c += max(ib - ia, 0)
+        counts[t] = c
+    return counts
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _write(xy, gw, y0, y1, sub, width, starts, texel, area, triangle, bary):
+    inv_sub2 = 1.0 / (sub * sub)
+    for t in prange(xy.shape[0]):
+        tri = xy[t]
+        if not _valid(tri):
+            continue
+        poly = np.empty((MAX_VERTS, 2))
+        band = np.empty((MAX_VERTS, 2))
+        piece = np.empty((MAX_VERTS, 2))
+        x0 = tri[0, 0]
+        yv0 = tri[0, 1]
+        e1x = tri[1, 0] - x0
+        e1y = tri[1, 1] - yv0
+        e2x = tri[2, 0] - x0
+        e2y = tri[2, 1] - yv0
+        inv_det = 1.0 / (e1x * e2y - e1y * e2x)
+        k = starts[t]
+        ja, jb = _row_range(tri, y0, y1)
+        for j in range(ja, jb):
+            m = _band(tri, poly, band, j)
+            if m < 3:
+                continue
+            ia, ib = _col_range(poly, m, gw)
+            for i in range(ia, ib):
+                q = _clip(poly, m, band, 0, float(i), True)
+                q = _clip(band, q, piece, 0, float(i + 1), False)
+                a, cx, cy = (0.0, 0.0, 0.0)
+                if q >= 3:
+                    a, cx, cy = _area_centroid(piece, q)
+                a = abs(a)
+                triangle[k] = t
+                if a > 0.0:
+                    texel[k] = (j // sub) * width + (i // sub)
+                    area[k] = a * inv_sub2
+                    px = cx - x0
+                    py = cy - yv0
+                    bary[k, 0] = (px * e2y - py * e2x) * inv_det
+                    bary[k, 1] = (e1x * py - e1y * px) * inv_det
+                else:
+                    texel[k] = -1
+                    area[k] = 0.0
+                    bary[k, 0] = 0.0
+                    bary[k, 1] = 0.0
+                k += 1

@@ -1,0 +1,345 @@
+"""Stage 3 and 4: the seed's precomputed triangle records, their intersector, and the voxel walks of both ray rules.
+
+Both rules share one walk (`_start`, `_visit`, `_advance`): a 3D DDA over the grid that visits voxels in order of
+entry t and stops once the next voxel's entry t is beyond the best hit so far.
+- outside-in (the default, every desktop baker's rule): one walk from p + front·n along −n; the first hit before
+  p − back·n wins.
+- nearest (the seed's rule): two walks from p, along +n up to front and along −n up to back, stepped in turn by
+  whichever has the nearer next voxel, so both shut down as soon as the nearest |t| is known.
+
+Comparisons are written in positive form so that NaN fails them; there is no fastmath here.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+RULES = {"outside-in": 0, "nearest": 1}
+
+_BARY_EPS = 1e-9  # hits this far outside an edge still count, so shared edges leave no cracks
+_MISS = -1
+
+# Record layout, one row of 12 float64 per triangle (the seed's struct voxel_triangle):
+# plane (nx, ny, nz, d); I1, I2 the two dominant axes; P0, P1 vertex 0 on those axes; InvU1, U2, CU, CV.
+R_NX, R_NY, R_NZ, R_D, R_I1, R_I2, R_P0, R_P1, R_INVU1, R_U2, R_CU, R_CV = range(12)
+
+
+def build_records(corners: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) triangle corners to (T, 12) intersection records. Degenerate triangles get NaN records."""
+    corners = np.asarray(corners, np.float64)
+    v0 = corners[:, 0]
+    e01 = corners[:, 1] - v0
+    e02 = corners[:, 2] - v0
+    n = np.cross(e01, e02)
+    d = -(n * v0).sum(axis=1)
+    drop = np.argmax(np.abs(n), axis=1)  # project away the normal's dominant axis
+    i1 = (drop + 1) % 3
+    i2 = (drop + 2) % 3
+    rows = np.arange(len(corners))
+    # Order the two axes so that |U1| >= |V1|: InvU1 is then finite for every non-degenerate triangle.
+    swap = np.abs(e01[rows, i1]) < np.abs(e01[rows, i2])
+    i1, i2 = np.where(swap, i2, i1), np.where(swap, i1, i2)
+    u1, v1 = e01[rows, i1], e01[rows, i2]
+    u2, v2 = e02[rows, i1], e02[rows, i2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_cross = 1.0 / (u1 * v2 - v1 * u2)
+        inv_u1 = 1.0 / u1
+    rec = np.empty((len(corners), 12))
+    rec[:, R_NX:R_NZ + 1] = n
+    rec[:, R_D] = d
+    rec[:, R_I1] = i1
+    rec[:, R_I2] = i2
+    rec[:, R_P0] = v0[rows, i1]
+    rec[:, R_P1] = v0[rows, i2]
+    rec[:, R_INVU1] = inv_u1
+    rec[:, R_U2] = u2
+    rec[:, R_CU] = v1 * inv_cross
+    rec[:, R_CV] = u1 * inv_cross
+    bad = ~np.isfinite(rec).all(axis=1)
+    rec[bad] = np.nan  # NaN fails every comparison in the intersector: never hit
+    return rec
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _intersect(rec, ox, oy, oz, dx, dy, dz):
+    """Ray o + t·d against one record. Returns (t, b1, b2); t is NaN on a miss. b1, b2 weigh vertices 1 and 2."""
+    denom = rec[R_NX] * dx + rec[R_NY] * dy + rec[R_NZ] * dz
+    t = -(rec[R_NX] * ox + rec[R_NY] * oy + rec[R_NZ] * oz + rec[R_D]) / denom
+    i1 = int(rec[R_I1]) if rec[R_I1] == rec[R_I1] else 0
+    i2 = int(rec[R_I2]) if rec[R_I2] == rec[R_I2] else 0
+    o1 = ox if i1 == 0 else (oy if i1 == 1 else oz)
+    d1 = dx if i1 == 0 else (dy if i1 == 1 else dz)
+    o2 = ox if i2 == 0 else (oy if i2 == 1 else oz)
+    d2 = dx if i2 == 0 else (dy if i2 == 1 else dz)
+    pu = o1 + t * d1 - rec[R_P0]
+    pv = o2 + t * d2 - rec[R_P1]
+    b2 = rec[R_CV] * pv - rec[R_CU] * pu
+    b1 = (pu - b2 * rec[R_U2]) * rec[R_INVU1]
+    if b1 >= -_BARY_EPS and b2 >= -_BARY_EPS and b1 + b2 <= 1.0 + _BARY_EPS:
+        return t, b1, b2
+    return math.nan, 0.0, 0.0
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _slab(lo, hi, o, d, t0, t1):
+    """Clip [t0, t1] to one axis' slab [lo, hi]."""
+    if d != 0.0:
+        ta = (lo - o) / d
+        tb = (hi - o) / d
+        return max(t0, min(ta, tb)), min(t1, max(ta, tb))
+    if o >= lo and o <= hi:
+        return t0, t1
+    return math.inf, t1
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _axis_setup(lo, cell, dim, o, d, t0):
+    """DDA set-up on one axis: (voxel index, t of the next boundary, step, t per voxel)."""
+    i = int(math.floor((o + t0 * d - lo) / cell))
+    i = min(max(i, 0), dim - 1)
+    if d > 0.0:
+        return i, (lo + (i + 1) * cell - o) / d, 1, cell / d
+    if d < 0.0:
+        return i, (lo + i * cell - o) / d, -1, -cell / d
+    return i, math.inf, 0, math.inf
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _start(origin, cell, dims, ox, oy, oz, dx, dy, dz, tmax):
+    """Clip the segment [0, tmax] to the grid and set up the DDA.
+
+    Returns (ix, iy, iz, tnx, tny, tnz, entry, exit, sx, sy, sz, tdx, tdy, tdz); entry is +inf when the segment
+    misses the grid.
+    """
+    t0, t1 = _slab(origin[0], origin[0] + dims[0] * cell, ox, dx, 0.0, tmax)
+    t0, t1 = _slab(origin[1], origin[1] + dims[1] * cell, oy, dy, t0, t1)
+    t0, t1 = _slab(origin[2], origin[2] + dims[2] * cell, oz, dz, t0, t1)
+    if not (t0 <= t1):
+        inf = math.inf
+        return 0, 0, 0, inf, inf, inf, inf, t1, 0, 0, 0, inf, inf, inf
+    ix, tnx, sx, tdx = _axis_setup(origin[0], cell, dims[0], ox, dx, t0)
+    iy, tny, sy, tdy = _axis_setup(origin[1], cell, dims[1], oy, dy, t0)
+    iz, tnz, sz, tdz = _axis_setup(origin[2], cell, dims[2], oz, dz, t0)
+    return ix, iy, iz, tnx, tny, tnz, t0, t1, sx, sy, sz, tdx, tdy, tdz
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _visit(offsets, tri_index, records, dims, ix, iy, iz, ox, oy, oz, dx, dy, dz, tmax,
+           best_t, best_tri, best_b1, best_b2, nx, ny, nz, skip_back):
+    """Test the triangles of one voxel; keep the smallest t in [0, tmax] below best_t.
+
+    With skip_back, faces whose normal points against the reference normal n (the low surface's) are ignored.
+    """
+    v = (ix * dims[1] + iy) * dims[2] + iz
+    tol = 1e-9 * (1.0 + tmax)
+    for k in range(offsets[v], offsets[v + 1]):
+        tri = tri_index[k]
+        rec = records[tri]
+        if skip_back and rec[R_NX] * nx + rec[R_NY] * ny + rec[R_NZ] * nz < 0.0:
+            continue
+        t, b1, b2 = _intersect(rec, ox, oy, oz, dx, dy, dz)
+        if t >= -tol and t <= tmax + tol and t < best_t:
+            best_t = max(t, 0.0)
+            best_tri = tri
+            best_b1 = b1
+            best_b2 = b2
+    return best_t, best_tri, best_b1, best_b2
+
+
+@njit(cache=True, inline="always")
+def _advance(ix, iy, iz, tnx, tny, tnz, exit_t, sx, sy, sz, tdx, tdy, tdz, dims):
+    """Step to the next voxel. Returns the new state; entry is +inf once the walk leaves the grid or the segment."""
+    if tnx <= tny and tnx <= tnz:
+        entry = tnx
+        ix += sx
+        tnx += tdx
+        out = ix < 0 or ix >= dims[0]
+    elif tny <= tnz:
+        entry = tny
+        iy += sy
+        tny += tdy
+        out = iy < 0 or iy >= dims[1]
+    else:
+        entry = tnz
+        iz += sz
+        tnz += tdz
+        out = iz < 0 or iz >= dims[2]
+    if out or not (entry <= exit_t):
+        entry = math.inf
+    return ix, iy, iz, tnx, tny, tnz, entry
+
+
+@njit(cache=True, error_model="numpy")
+def cast_first(grid, ox, oy, oz, dx, dy, dz, tmax, nx, ny, nz, skip_back):
+    """First hit along o + t·d, t in [0, tmax]. Returns (t, triangle or -1, b1, b2)."""
+    origin, cell, dims, offsets, tri_index, records = grid
+    (ix, iy, iz, tnx, tny, tnz, entry, exit_t, sx, sy, sz, tdx, tdy, tdz) = _start(
+        origin, cell, dims, ox, oy, oz, dx, dy, dz, tmax)
+    best_t = math.inf
+    best_tri = _MISS
+    b1 = 0.0
+    b2 = 0.0
+    while entry < math.inf and entry <= best_t:
+        best_t, best_tri, b1, b2 = _visit(offsets, tri_index, records, dims, ix, iy, iz, ox, oy, oz, dx, dy, dz,
+                                          tmax, best_t, best_tri, b1, b2, nx, ny, nz, skip_back)
+        ix, iy, iz, tnx, tny, tnz, entry = _advance(ix, iy, iz, tnx, tny, tnz, exit_t, sx, sy, sz, tdx, tdy, tdz,
+                                                    dims)
+    return best_t, best_tri, b1, b2
+
+
+@njit(cache=True, error_model="numpy")
+def cast_nearest(grid, px, py, pz, nx, ny, nz, front, back, skip_back):
+    """Nearest hit to p along the line p + s·n, s in [−back, front]. Returns (signed s, triangle or -1, b1, b2)."""
+    origin, cell, dims, offsets, tri_index, records = grid
+    (fx, fy, fz, ftx, fty, ftz, fentry, fexit, fsx, fsy, fsz, fdx, fdy, fdz) = _start(
+        origin, cell, dims, px, py, pz, nx, ny, nz, front)
+    (bx, by, bz, btx, bty, btz, bentry, bexit, bsx, bsy, bsz, bdx, bdy, bdz) = _start(
+        origin, cell, dims, px, py, pz, -nx, -ny, -nz, back)
+    best_t = math.inf
+    best_tri = _MISS
+    b1 = 0.0
+    b2 = 0.0
+    sign = 1.0
+    while True:
+        if fentry <= bentry:
+            if not (fentry < math.inf and fentry <= best_t):
+                break
+            before = best_t
+            best_t, best_tri, b1, b2 = _visit(offsets, tri_index, records, dims, fx, fy, fz, px, py, pz, nx, ny, nz,
+                                              front, best_t, best_tri, b1, b2, nx, ny, nz, skip_back)
+            if best_t < before:
+                sign = 1.0
+            fx, fy, fz, ftx, fty, ftz, fentry = _advance(fx, fy, fz, ftx, fty, ftz, fexit, fsx, fsy, fsz, fdx, fdy,
+                                                         fdz, dims)
+        else:
+            if not (bentry < math.inf and bentry <= best_t):
+                break
+            before = best_t
+            best_t, best_tri, b1, b2 = _visit(offsets, tri_index, records, dims, bx, by, bz, px, py, pz, -nx, -ny,
+                                              -nz, back, best_t, best_tri, b1, b2, nx, ny, nz, skip_back)
+            if best_t < before:
+                sign = -1.0
+            bx, by, bz, btx, bty, btz, bentry = _advance(bx, by, bz, btx, bty, btz, bexit, bsx, bsy, bsz, bdx, bdy,
+                                                         bdz, dims)
+    return sign * best_t, best_tri, b1, b2
+
+
+@njit(cache=True, error_model="numpy")
+def cast_line(grid, rule, px, py, pz, nx, ny, nz, front, back, skip_back):
+    """One sample's cast by rule (0 outside-in, 1 nearest). Returns (signed distance along n from p, tri, b1, b2).
+
+    The signed distance is positive outside the low surface (towards +n), negative inside.
+    """
+    if rule == 0:
+        t, tri, b1, b2 = cast_first(grid, px + front * nx, py + front * ny, pz + front * nz, -nx, -ny, -nz,
+                                    front + back, nx, ny, nz, skip_back)
+        return front - t, tri, b1, b2
+    return cast_nearest(grid, px, py, pz, nx, ny, nz, front, back, skip_back)
+
+
+@njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+def _cast_lines(grid, rule, points, normals, front, back, skip_back):
+    n = points.shape[0]
+    dist = np.empty(n, np.float64)
+    tri = np.empty(n, np.int32)
+    bary = np.empty((n, 2), np.float64)
+    for i in prange(n):
+        s, t, b1, b2 = cast_line(grid, rule, points[i, 0], points[i, 1], points[i, 2], normals[i, 0],
+                                 normals[i, 1], normals[i, 2], front, back, skip_back)
+        dist[i] = s
+        tri[i] = t
+        bary[i, 0] = b1
+        bary[i, 1] = b2
+    return dist, tri, bary
+
+
+def grid_tuple(grid) -> tuple:
+    """The grid as the plain tuple the kernels take."""
+    return (grid.origin, float(grid.cell), grid.dims, grid.offsets, grid.tri_index, grid.records)
+
+
+def cast_lines(grid, points, normals, front: float, back: float, rule: str = "outside-in",
+               ignore_backfaces: bool = False):
+    """Cast one line per point along its unit normal, by rule. Returns (distance, triangle, barycentrics).
+
+    distance is the signed offset of the hit along n from the point (positive outside), triangle is -1 on a miss,
+    barycentrics are the weights of the hit triangle's vertices 1 and 2.
+    """
+    if rule not in RULES:
+        raise ValueError(f"unknown ray rule {rule!r}")
+    points = np.ascontiguousarray(points, np.float64).reshape(-1, 3)
+    normals = np.ascontiguousarray(normals, np.float64).reshape(-1, 3)
+    if points.shape != normals.shape:
+        raise ValueError("points and normals must have the same shape")
+    if not (front >= 0 and back >= 0):
+        raise ValueError("front and back must be non-negative")
+    return _cast_lines(grid_tuple(grid), RULES[rule], points, normals, float(front), float(back),
+                       bool(ignore_backfaces))
+
+
+@njit(cache=True, inline="always")
+def _interpolate(a, b0, b1, b2):
+    """Barycentric blend of the three rows of a (3, 3) corner array."""
+    return (b0 * a[0, 0] + b1 * a[1, 0] + b2 * a[2, 0],
+            b0 * a[0, 1] + b1 * a[1, 1] + b2 * a[2, 1],
+            b0 * a[0, 2] + b1 * a[1, 2] + b2 * a[2, 2])
+
+
+@njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+def _cast_samples(grid, rule, triangle, bary, texel, low_pos, low_nrm, cage_pos, use_cage, front, back, skip_back,
+                  hit_tri, hit_bary, hit_dist):
+    for f in prange(triangle.shape[0]):
+        hit_tri[f] = _MISS
+        if texel[f] < 0:
+            continue
+        t = triangle[f]
+        b1 = np.float64(bary[f, 0])
+        b2 = np.float64(bary[f, 1])
+        b0 = 1.0 - b1 - b2
+        px, py, pz = _interpolate(low_pos[t], b0, b1, b2)
+        if use_cage:
+            cx, cy, cz = _interpolate(cage_pos[t], b0, b1, b2)
+            dx = px - cx
+            dy = py - cy
+            dz = pz - cz
+            length = math.sqrt(dx * dx + dy * dy + dz * dz)
+            if not (length > 0.0):
+                continue
+            dx /= length
+            dy /= length
+            dz /= length
+            # From the cage point towards the low point and on by `back`; n for backface tests is the outward -d.
+            s, tri, h1, h2 = cast_first(grid, cx, cy, cz, dx, dy, dz, length + back, -dx, -dy, -dz, skip_back)
+            s = length - s
+        else:
+            nx, ny, nz = _interpolate(low_nrm[t], b0, b1, b2)
+            length = math.sqrt(nx * nx + ny * ny + nz * nz)
+            if not (length > 0.0):
+                continue
+            s, tri, h1, h2 = cast_line(grid, rule, px, py, pz, nx / length, ny / length, nz / length, front, back,
+                                       skip_back)
+        hit_tri[f] = tri
+        hit_bary[f, 0] = h1
+        hit_bary[f, 1] = h2
+        hit_dist[f] = s
+
+
+def cast_samples(grid, rule: str, frags, low_corners, low_normals, cage_corners=None, front: float = 0.0,
+                 back: float = 0.0, ignore_backfaces: bool = False):
+    """Cast one ray per fragment from the low surface. Returns (triangle or -1, barycentrics, signed distance).
+
+    Without a cage the ray runs along the interpolated, normalised low normal, by rule. With a cage it runs from
+    the interpolated cage point through the low point and on by `back`; the first hit wins.
+    """
+    n = len(frags.texel)
+    hit_tri = np.empty(n, np.int32)
+    hit_bary = np.zeros((n, 2), np.float32)
+    hit_dist = np.zeros(n, np.float32)
+    use_cage = cage_corners is not None
+    cage = cage_corners if use_cage else low_corners
+    _cast_samples(grid_tuple(grid), RULES[rule], frags.triangle, frags.bary, frags.texel, low_corners,
+                  low_normals, cage, use_cage, float(front), float(back), bool(ignore_backfaces), hit_tri,
+                  hit_bary, hit_dist)
+    return hit_tri, hit_bary, hit_dist
