@@ -43,10 +43,12 @@ def build_records(corners: np.ndarray) -> np.ndarray:
     i1, i2 = np.where(swap, i2, i1), np.where(swap, i1, i2)
     u1, v1 = e01[rows, i1], e01[rows, i2]
     u2, v2 = e02[rows, i1], e02[rows, i2]
+    rec = np.empty((len(corners), 12))
     with np.errstate(divide="ignore", invalid="ignore"):
         inv_cross = 1.0 / (u1 * v2 - v1 * u2)
         inv_u1 = 1.0 / u1
-    rec = np.empty((len(corners), 12))
+        rec[:, R_CU] = v1 * inv_cross
+        rec[:, R_CV] = u1 * inv_cross
     rec[:, R_NX:R_NZ + 1] = n
     rec[:, R_D] = d
     rec[:, R_I1] = i1
@@ -55,8 +57,6 @@ def build_records(corners: np.ndarray) -> np.ndarray:
     rec[:, R_P1] = v0[rows, i2]
     rec[:, R_INVU1] = inv_u1
     rec[:, R_U2] = u2
-    rec[:, R_CU] = v1 * inv_cross
-    rec[:, R_CV] = u1 * inv_cross
     bad = ~np.isfinite(rec).all(axis=1)
     rec[bad] = np.nan  # NaN fails every comparison in the intersector: never hit
     return rec

@@ -143,8 +143,9 @@ def _tri_box_overlap(tri, cx, cy, cz, h):
 
 @njit(cache=True, inline="always")
 def _cell_range(lo, hi, origin, cell, dim):
-    a = int(math.floor((lo - origin) / cell))
-    b = int(math.floor((hi - origin) / cell))
+    # Grown like the box, so a triangle lying on a voxel boundary lists the voxels on both sides.
+    a = int(math.floor((lo - origin) / cell - _GROW))
+    b = int(math.floor((hi - origin) / cell + _GROW))
     return max(a, 0), min(b, dim - 1)
 
 

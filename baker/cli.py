@@ -1,0 +1,155 @@
+"""`meshbake bake LOW HIGH -o OUTDIR [options]`.
+
+The options are generated from BakeSettings, so the CLI, the API and the dashboard cannot drift apart.
+Bad input ends in a one-line message and exit code 2. Imports stay lazy: numba loads only once a bake starts.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import typing
+
+EXIT_BAD_INPUT = 2
+EXIT_CANCELED = 130
+
+
+def _field_option(parser: argparse.ArgumentParser, name: str, info) -> None:
+    flag = "--" + name.replace("_", "-")
+    help_text = info.description or ""
+    annotation = info.annotation
+    args = [a for a in typing.get_args(annotation) if a is not type(None)]
+    literals = [v for a in args for v in typing.get_args(a)] if args and all(
+        typing.get_origin(a) is typing.Literal for a in args) else None
+    if typing.get_origin(annotation) is typing.Literal:
+        literals = list(typing.get_args(annotation))
+    if annotation is bool:
+        parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=argparse.SUPPRESS,
+                            help=help_text)
+    elif literals:
+        parser.add_argument(flag, choices=[str(v) for v in literals], default=argparse.SUPPRESS,
+                            help=help_text)
+    else:
+        parser.add_argument(flag, default=argparse.SUPPRESS, metavar=name.upper(), help=help_text)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The `bake` subcommand's arguments: the two meshes, the output folder and every BakeSettings field."""
+    from .settings import BakeSettings
+
+    parser.add_argument("low", help="low-poly mesh with UVs (OBJ, glTF, GLB): the bake target")
+    parser.add_argument("high", help="high-poly mesh (OBJ, glTF, GLB): the detail to bake")
+    parser.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="folder for the maps and report")
+    parser.add_argument("--cage", metavar="CAGE", help="cage mesh: the low-poly mesh with pushed-out vertices")
+    group = parser.add_argument_group("bake settings")
+    for name, info in BakeSettings.model_fields.items():
+        _field_option(group, name, info)
+    parser.add_argument("--threads", type=int, metavar="N", help="numba threads (default: every core)")
+    parser.add_argument("--json", action="store_true", help="print the report as JSON instead of a table")
+    parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
+
+
+def _settings(args: argparse.Namespace):
+    from .settings import BakeSettings
+
+    values = {}
+    for name, info in BakeSettings.model_fields.items():
+        if hasattr(args, name):
+            value = getattr(args, name)
+            if isinstance(value, str) and info.annotation is not str:
+                value = _coerce(value)
+            values[name] = value
+    return BakeSettings.model_validate(values)
+
+
+def _coerce(text: str):
+    """CLI strings to JSON-like values; pydantic then checks them against the field's type."""
+    try:
+        return json.loads(text)
+    except ValueError:
+        return text
+
+
+def _validation_message(error) -> str:
+    parts = []
+    for e in error.errors():
+        where = ".".join(str(p) for p in e.get("loc", ())) or "settings"
+        parts.append(f"--{where.replace('_', '-')}: {e.get('msg', 'invalid value')}")
+    return "; ".join(parts)
+
+
+class _ProgressBar:
+    """A one-line bar on a terminal's stderr; silent when stderr is not a terminal."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled and sys.stderr.isatty()
+        self.last = -1
+
+    def __call__(self, stage: str, fraction: float) -> None:
+        if not self.enabled:
+            return
+        percent = int(fraction * 100)
+        if percent == self.last:
+            return
+        self.last = percent
+        filled = percent * 30 // 100
+        sys.stderr.write(f"\r[{'#' * filled}{' ' * (30 - filled)}] {percent:3d}% {stage:<10}")
+        if fraction >= 1.0:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run a bake from parsed arguments. Returns the exit code."""
+    from pydantic import ValidationError
+
+    from .errors import BakeError
+
+    def fail(message: str) -> int:
+        print(f"meshbake: error: {message}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+    try:
+        settings = _settings(args)
+    except ValidationError as error:
+        return fail(_validation_message(error))
+    if args.threads is not None and not args.threads >= 1:
+        return fail("--threads must be at least 1")
+    try:
+        from .pipeline import bake_files
+
+        if args.threads:
+            import numba
+
+            numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
+        started = time.perf_counter()
+        report, outputs = bake_files(args.low, args.high, args.output, settings, cage=args.cage,
+                                     progress=_ProgressBar(not args.quiet))
+    except BakeError as error:
+        return fail(error.detail)
+    except KeyboardInterrupt:
+        print("meshbake: canceled", file=sys.stderr)
+        return EXIT_CANCELED
+    except OSError as error:  # e.g. the output folder can't be written
+        return fail(f"{error.strerror or error}: {error.filename or args.output}")
+    if args.json:
+        print(json.dumps(report, indent=2))
+    elif not args.quiet:
+        from .report import format_table
+
+        print(format_table(report))
+        print("wrote " + ", ".join(str(o.path) for o in outputs))
+        print(f"measured: {time.perf_counter() - started:.3f} s")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="meshbake bake", description="Bake maps from a high-poly mesh onto a "
+                                     "low-poly mesh's UV layout.")
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
