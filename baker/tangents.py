@@ -1,0 +1,734 @@
+"""Per-corner tangent frames, and the tangent-space encode every baker kernel shares.
+
+Two bases:
+
+* ``mikktspace``: MikkTSpace (Mikkelsen 2008), the basis Blender, Unity, Unreal and glTF decode with. Written
+  from the algorithm, and to match Blender's implementation of it (the one our reference data comes from) in
+  its decisions, which are all made in float32 exactly as Blender makes them: the quad diagonal, welding of
+  corners whose position, normal and UV are bitwise equal, degenerate triangles, UV orientation, the vertex
+  groups found by walking the triangles around a vertex through shared edges with the same orientation, the
+  angle weights (Blender's fast arc cosine), and the copies for degenerate triangles.
+* ``per-triangle``: the seed's frames, dP/du of each triangle Gram-Schmidt-orthogonalised against each corner
+  normal. Only consistent with itself; kept to reproduce old bakes.
+
+Both return ``(tangents (T, 3, 3) float32 unit, signs (T, 3) float32 of +1/-1)``; the bitangent a decoder builds
+is ``sign * cross(N, T)``.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from baker.errors import MeshError, SettingsError
+from baker.mesh import Mesh
+
+ALGORITHMS = ("mikktspace", "per-triangle")
+
+_FLT_MIN = np.float32(np.finfo(np.float32).tiny)  # MikkTSpace's "not zero" threshold
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Public API
+# --------------------------------------------------------------------------------------------------------------
+
+
+def compute_tangents(mesh: Mesh, algorithm: str = "mikktspace") -> tuple[np.ndarray, np.ndarray]:
+    """Per-corner (tangents (T,3,3) float32, signs (T,3) float32) by ``"mikktspace"`` or ``"per-triangle"``."""
+    if algorithm == "mikktspace":
+        return mikktspace(mesh)
+    if algorithm == "per-triangle":
+        return per_triangle(mesh)
+    raise SettingsError(
+        f"unknown tangent algorithm {algorithm!r}; expected one of {', '.join(ALGORITHMS)}", field="tangents"
+    )
+
+
+def mikktspace(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+    """MikkTSpace tangents and bitangent signs per corner, as Blender computes them.
+
+    A source quad (two consecutive triangles with one ``face_id``, fan-split (0,1,2),(0,2,3)) is handed to the
+    algorithm as a quad, which re-splits it along the diagonal it chooses (shorter in UV, then in position).
+    Corners that no non-degenerate triangle reaches get MikkTSpace's default: tangent +X, sign -1.
+    """
+    corner_pos, corner_uv, corner_nrm = _validated_corners(mesh)
+    t = len(corner_pos)
+    if t == 0:
+        return np.zeros((0, 3, 3), np.float32), np.zeros((0, 3), np.float32)
+
+    face_off, slot_src, corner_slot = _mikk_faces(mesh, corner_uv, corner_nrm)
+    pos = np.ascontiguousarray(corner_pos.reshape(-1, 3)[slot_src])
+    nrm = np.ascontiguousarray(corner_nrm.reshape(-1, 3)[slot_src])
+    uv = np.ascontiguousarray(corner_uv.reshape(-1, 2)[slot_src])
+    # Welding compares bits, as Blender's hash set does (+0 and -0 hash apart, so they never weld).
+    key = np.ascontiguousarray(np.concatenate([pos.view(np.uint32), nrm.view(np.uint32), uv.view(np.uint32)], 1))
+
+    slot_tangent, slot_orient = _mikk_core(pos, nrm, uv, key, face_off)
+    tangents = slot_tangent[corner_slot]
+    signs = np.where(slot_orient[corner_slot], np.float32(1.0), np.float32(-1.0)).astype(np.float32)
+    return tangents, signs
+
+
+def per_triangle(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+    """The seed's frames: dP/dU of each triangle, orthogonalised against each corner normal.
+
+    With E_a = P1 - P0, E_b = P2 - P0, UV deltas a = (a_u, a_v), b = (b_u, b_v) and c = a_v*b_u - a_u*b_v:
+    dP/dU = (-b_v/c) E_a + (a_v/c) E_b and dP/dV = (b_u/c) E_a - (a_u/c) E_b (the solutions of
+    m*a_u + n*b_u = 1, m*a_v + n*b_v = 0 and of m*a_u + n*b_u = 0, m*a_v + n*b_v = 1). The sign says whether
+    dP/dV agrees with cross(N, T). Triangles with no UV area or no position area (relative to their size)
+    get an arbitrary unit tangent perpendicular to the normal and sign +1.
+    """
+    corner_pos, corner_uv, corner_nrm = _validated_corners(mesh)
+    p = corner_pos.astype(np.float64)
+    uv = corner_uv.astype(np.float64)
+    n = corner_nrm.astype(np.float64)
+    e_a = p[:, 1] - p[:, 0]
+    e_b = p[:, 2] - p[:, 0]
+    a = uv[:, 1] - uv[:, 0]
+    b = uv[:, 2] - uv[:, 0]
+    c = a[:, 1] * b[:, 0] - a[:, 0] * b[:, 1]
+    scale = np.maximum((a * a).sum(1), (b * b).sum(1))
+    good = np.abs(c) > 1e-12 * scale
+    # no position area either: dP/du and dP/dv would be parallel and the sign noise
+    area = np.linalg.norm(np.cross(e_a, e_b), axis=1)
+    good &= area > 1e-12 * np.maximum((e_a * e_a).sum(1), (e_b * e_b).sum(1))
+    inv_c = np.divide(1.0, c, out=np.zeros_like(c), where=good)
+    dpdu = (-b[:, 1] * inv_c)[:, None] * e_a + (a[:, 1] * inv_c)[:, None] * e_b
+    dpdv = (b[:, 0] * inv_c)[:, None] * e_a - (a[:, 0] * inv_c)[:, None] * e_b
+
+    dpdu = np.broadcast_to(dpdu[:, None, :], n.shape)
+    dpdv = np.broadcast_to(dpdv[:, None, :], n.shape)
+    tan = dpdu - (n * dpdu).sum(-1, keepdims=True) * n
+    length = np.linalg.norm(tan, axis=-1)
+    ok = good[:, None] & (length > 1e-12 * np.linalg.norm(dpdu, axis=-1)) & (length > 0)
+    tan = np.divide(tan, length[..., None], out=np.zeros_like(tan), where=ok[..., None])
+    sign = np.where((dpdv * np.cross(n, tan)).sum(-1) < 0.0, -1.0, 1.0)
+
+    bad = ~ok
+    if bad.any():
+        tan[bad] = _any_perpendicular(n[bad])
+        sign[bad] = 1.0
+    return tan.astype(np.float32), sign.astype(np.float32)
+
+
+def encode_tangent_space(
+    normals_obj: np.ndarray,
+    tangent: np.ndarray,
+    normal: np.ndarray,
+    sign: np.ndarray,
+    per_vertex_bitangent: np.ndarray | None = None,
+) -> np.ndarray:
+    """Tangent-space vectors (N,3) float64, unit, that decode back to ``normals_obj``.
+
+    ``tangent`` and ``normal`` are the interpolated, unnormalised corner tangent and normal at each sample;
+    the bitangent is ``sign * cross(normal, tangent)`` built from those (glTF, Blender), or the interpolated
+    ``per_vertex_bitangent`` when given. The result solves [T B N] x = n with the exact inverse of that matrix
+    (not its transpose, which is only an inverse for an orthonormal frame), then is normalised, so that the
+    decoder's ``normalise(x*T + y*B + z*N)`` gives back the normal. A sample whose frame has no volume, or
+    whose normal is zero, encodes as (0, 0, 1).
+    """
+    n = np.asarray(normals_obj, np.float64)
+    t = np.asarray(tangent, np.float64)
+    s = np.asarray(normal, np.float64)
+    if per_vertex_bitangent is None:
+        b = np.asarray(sign, np.float64).reshape(-1, 1) * np.cross(s, t)
+    else:
+        b = np.asarray(per_vertex_bitangent, np.float64)
+    for name, arr in (("normals_obj", n), ("tangent", t), ("normal", s), ("bitangent", b)):
+        if arr.ndim != 2 or arr.shape[1] != 3 or len(arr) != len(n):
+            raise ValueError(f"{name} must be (N, 3) with N = {len(n)}, got {arr.shape}")
+    # Rows of the adjugate of M = [T B N] (columns); M^-1 = adj / det.
+    r0 = np.cross(b, s)
+    r1 = np.cross(s, t)
+    r2 = np.cross(t, b)
+    det = (t * r0).sum(1)
+    x = np.stack([(r0 * n).sum(1), (r1 * n).sum(1), (r2 * n).sum(1)], 1)
+    x *= np.sign(det)[:, None]
+    length = np.linalg.norm(x, axis=1)
+    ok = (det != 0.0) & (length > 0.0) & np.isfinite(length)
+    out = np.zeros_like(x)
+    out[:, 2] = 1.0
+    out[ok] = x[ok] / length[ok, None]
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _bitangent_one(sign, tx, ty, tz, sx, sy, sz):
+    """B = sign * cross(N, T) for one sample (N = s, the interpolated surface normal); for use inside kernels."""
+    return (sign * (sy * tz - sz * ty), sign * (sz * tx - sx * tz), sign * (sx * ty - sy * tx))
+
+
+@njit(cache=True, nogil=True)
+def _encode_one(nx, ny, nz, tx, ty, tz, bx, by, bz, sx, sy, sz):
+    """The per-sample ``encode_tangent_space`` for kernels, in float64.
+
+    n: object-space normal to encode; t: interpolated tangent; b: bitangent (``_bitangent_one`` or the
+    interpolated per-vertex one); s: interpolated surface normal (the frame's third column).
+    Returns the unit tangent-space vector (x, y, z) with normalise(x*t + y*b + z*s) = n/|n|; (0, 0, 1) when
+    the frame has no volume.
+    """
+    nx = float(nx)
+    ny = float(ny)
+    nz = float(nz)
+    tx = float(tx)
+    ty = float(ty)
+    tz = float(tz)
+    bx = float(bx)
+    by = float(by)
+    bz = float(bz)
+    sx = float(sx)
+    sy = float(sy)
+    sz = float(sz)
+    # adjugate rows: b x s, s x t, t x b
+    r0x = by * sz - bz * sy
+    r0y = bz * sx - bx * sz
+    r0z = bx * sy - by * sx
+    r1x = sy * tz - sz * ty
+    r1y = sz * tx - sx * tz
+    r1z = sx * ty - sy * tx
+    r2x = ty * bz - tz * by
+    r2y = tz * bx - tx * bz
+    r2z = tx * by - ty * bx
+    det = tx * r0x + ty * r0y + tz * r0z
+    x = r0x * nx + r0y * ny + r0z * nz
+    y = r1x * nx + r1y * ny + r1z * nz
+    z = r2x * nx + r2y * ny + r2z * nz
+    if det < 0.0:
+        x = -x
+        y = -y
+        z = -z
+    length = np.sqrt(x * x + y * y + z * z)
+    if det == 0.0 or not (length > 0.0) or not np.isfinite(length):
+        return 0.0, 0.0, 1.0
+    return x / length, y / length, z / length
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Validation and the face layout MikkTSpace sees
+# --------------------------------------------------------------------------------------------------------------
+
+
+def _validated_corners(mesh: Mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(corner positions (T,3,3), uvs (T,3,2), normals (T,3,3)), all float32, or MeshError."""
+    tris = np.asarray(mesh.triangles)
+    if tris.ndim != 2 or tris.shape[1] != 3:
+        raise MeshError(f"triangles must be (T, 3), got {tris.shape}")
+    t = len(tris)
+    if mesh.corner_uvs is None:
+        raise MeshError("the mesh has no UVs; tangents need a UV layout", field="corner_uvs")
+    positions = np.asarray(mesh.positions)
+    uvs = np.asarray(mesh.corner_uvs)
+    normals = np.asarray(mesh.corner_normals)
+    if positions.ndim != 2 or positions.shape[1] != 3:
+        raise MeshError(f"positions must be (V, 3), got {positions.shape}")
+    if uvs.shape != (t, 3, 2):
+        raise MeshError(f"corner_uvs must be ({t}, 3, 2), got {uvs.shape}", field="corner_uvs")
+    if normals.shape != (t, 3, 3):
+        raise MeshError(f"corner_normals must be ({t}, 3, 3), got {normals.shape}", field="corner_normals")
+    if t and (tris.min() < 0 or tris.max() >= len(positions)):
+        raise MeshError("triangle indices out of range", field="triangles")
+    corner_pos = positions.astype(np.float32)[tris]
+    corner_uv = np.ascontiguousarray(uvs, dtype=np.float32)
+    corner_nrm = np.ascontiguousarray(normals, dtype=np.float32)
+    for name, arr in (("positions", corner_pos), ("corner_uvs", corner_uv), ("corner_normals", corner_nrm)):
+        if not np.isfinite(arr).all():
+            raise MeshError(f"{name} has non-finite values (or values beyond float32)", field=name)
+    if mesh.face_ids is not None and len(mesh.face_ids) != t:
+        raise MeshError(f"face_ids must be ({t},), got {np.shape(mesh.face_ids)}", field="face_ids")
+    return corner_pos, corner_uv, corner_nrm
+
+
+def _quad_starts(mesh: Mesh, corner_uv: np.ndarray, corner_nrm: np.ndarray) -> np.ndarray:
+    """(T,) bool: triangle t and t+1 are the fan split (0,1,2),(0,2,3) of one source quad."""
+    tris = np.asarray(mesh.triangles)
+    t = len(tris)
+    out = np.zeros(t, bool)
+    if t < 2 or mesh.face_ids is None:
+        return out
+    fid = np.asarray(mesh.face_ids)
+    same = fid[:-1] == fid[1:]  # same[t]: t and t+1 share an id
+    prev_other = np.ones(t - 1, bool)
+    prev_other[1:] = ~same[:-1]
+    next_other = np.ones(t - 1, bool)
+    next_other[:-1] = ~same[1:]
+    a, b = tris[:-1], tris[1:]
+    ua = corner_uv[:-1].view(np.uint32)
+    ub = corner_uv[1:].view(np.uint32)
+    na = corner_nrm[:-1].view(np.uint32)
+    nb = corner_nrm[1:].view(np.uint32)
+    cand = (
+        same
+        & prev_other
+        & next_other
+        & (b[:, 0] == a[:, 0])
+        & (b[:, 1] == a[:, 2])
+        & (b[:, 2] != a[:, 0])
+        & (b[:, 2] != a[:, 1])
+        & (b[:, 2] != a[:, 2])
+        & (ua[:, 0] == ub[:, 0]).all(1)
+        & (ua[:, 2] == ub[:, 1]).all(1)
+        & (na[:, 0] == nb[:, 0]).all(1)
+        & (na[:, 2] == nb[:, 1]).all(1)
+    )
+    if mesh.mesh_ids is not None:
+        mid = np.asarray(mesh.mesh_ids)
+        cand &= mid[:-1] == mid[1:]
+    out[:-1] = cand
+    return out
+
+
+def _mikk_faces(mesh: Mesh, corner_uv: np.ndarray, corner_nrm: np.ndarray):
+    """The faces MikkTSpace is given: quads merged back, everything else a triangle.
+
+    Returns face_off (F+1,) int64 into the face-vertex "slots"; slot_src (S,) the flat corner (3*t + c) each
+    slot reads its data from; corner_slot (T,3) the slot each of our corners takes its tangent from.
+    """
+    t = len(mesh.triangles)
+    quad = _quad_starts(mesh, corner_uv, corner_nrm)
+    second = np.zeros(t, bool)
+    second[1:] = quad[:-1]
+    starts = np.flatnonzero(~second)
+    nverts = np.where(quad[starts], 4, 3)
+    face_off = np.zeros(len(starts) + 1, np.int64)
+    np.cumsum(nverts, out=face_off[1:])
+    s = int(face_off[-1])
+    slot_src = np.empty(s, np.int64)
+    base = face_off[:-1]
+    for k in range(3):
+        slot_src[base + k] = 3 * starts + k
+    q = quad[starts]
+    slot_src[base[q] + 3] = 3 * (starts[q] + 1) + 2
+
+    corner_slot = np.empty((t, 3), np.int64)
+    corner_slot[starts] = base[:, None] + np.arange(3)
+    sec = np.flatnonzero(second)
+    sec_base = face_off[np.searchsorted(starts, sec - 1)]
+    corner_slot[sec] = sec_base[:, None] + np.array([0, 2, 3])
+    return face_off, slot_src, corner_slot
+
+
+def _any_perpendicular(n: np.ndarray) -> np.ndarray:
+    """(K,3) unit vectors perpendicular to each n (float64); +X where n is zero."""
+    n = np.asarray(n, np.float64)
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    u = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+    axis = np.zeros_like(u)
+    axis[np.arange(len(u)), np.argmin(np.abs(u), axis=1)] = 1.0
+    p = axis - (axis * u).sum(1, keepdims=True) * u
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    return p
+
+
+# --------------------------------------------------------------------------------------------------------------
+# MikkTSpace kernels. All geometry is float32 with the operation order of Blender's implementation, so that every
+# decision (diagonal, orientation, degeneracy) comes out the same; indices are "slots" (face vertices).
+# --------------------------------------------------------------------------------------------------------------
+
+
+@njit(cache=True, nogil=True)
+def _fast_acosf(x):
+    """Blender's MikkTSpace angle weight: a float32 polynomial arc cosine (max error 4.5e-5 rad)."""
+    one = np.float32(1.0)
+    f = abs(x)
+    m = one - (one - f) if f < one else one
+    a = np.sqrt(one - m) * (
+        np.float32(1.5707963267)
+        + m * (np.float32(-0.213300989) + m * (np.float32(0.077980478) + m * np.float32(-0.02164095)))
+    )
+    return np.float32(3.1415926535897932) - a if x < 0 else a
+
+
+@njit(cache=True, nogil=True)
+def _normalize3(x, y, z):
+    """float3::normalize: multiply by 1/length; a zero vector stays as it is."""
+    length = np.sqrt(x * x + y * y + z * z)
+    if length != np.float32(0.0):
+        inv = np.float32(1.0) / length
+        return x * inv, y * inv, z * inv
+    return x, y, z
+
+
+@njit(cache=True, nogil=True)
+def _project3(nx, ny, nz, vx, vy, vz):
+    """v projected onto the plane of n, normalised."""
+    d = nx * vx + ny * vy + nz * vz
+    return _normalize3(vx - nx * d, vy - ny * d, vz - nz * d)
+
+
+@njit(cache=True, nogil=True)
+def _mix64(h, w):
+    h = (h ^ np.uint64(w)) * np.uint64(0x100000001B3)
+    return h ^ (h >> np.uint64(29))
+
+
+@njit(cache=True, nogil=True)
+def _weld(tv, key):
+    """Replace each triangle vertex slot by the first slot (in triangle order) with bitwise-equal data."""
+    nt = tv.shape[0]
+    nkey = key.shape[1]
+    size = 16
+    while size < 2 * 3 * nt:
+        size *= 2
+    mask = np.uint64(size - 1)
+    table = np.full(size, -1, np.int64)
+    out = np.empty_like(tv)
+    for t in range(nt):
+        for i in range(3):
+            k = tv[t, i]
+            h = np.uint64(0xCBF29CE484222325)
+            for j in range(nkey):
+                h = _mix64(h, key[k, j])
+            h = h * np.uint64(0x9E3779B97F4A7C15)
+            idx = np.int64((h >> np.uint64(17)) & mask)
+            while True:
+                e = table[idx]
+                if e == -1:
+                    table[idx] = k
+                    out[t, i] = k
+                    break
+                equal = True
+                for j in range(nkey):
+                    if key[e, j] != key[k, j]:
+                        equal = False
+                        break
+                if equal:
+                    out[t, i] = e
+                    break
+                idx = (idx + 1) & (size - 1)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _initial_triangles(pos, uv, face_off):
+    """Triangles of each face, in face order; quads split along MikkTSpace's diagonal (shorter in UV, then
+    position). Returns (tv (nt,3) slots, tface (nt,))."""
+    nf = face_off.shape[0] - 1
+    nt = 0
+    for f in range(nf):
+        nt += 1 if face_off[f + 1] - face_off[f] == 3 else 2
+    tv = np.empty((nt, 3), np.int64)
+    tface = np.empty(nt, np.int64)
+    t = 0
+    for f in range(nf):
+        o = face_off[f]
+        if face_off[f + 1] - o == 3:
+            tv[t, 0] = o
+            tv[t, 1] = o + 1
+            tv[t, 2] = o + 2
+            tface[t] = f
+            t += 1
+            continue
+        ax = uv[o + 2, 0] - uv[o, 0]
+        ay = uv[o + 2, 1] - uv[o, 1]
+        bx = uv[o + 3, 0] - uv[o + 1, 0]
+        by = uv[o + 3, 1] - uv[o + 1, 1]
+        d02 = ax * ax + ay * ay
+        d13 = bx * bx + by * by
+        if d02 != d13:
+            diag02 = d02 < d13
+        else:
+            ax = pos[o + 2, 0] - pos[o, 0]
+            ay = pos[o + 2, 1] - pos[o, 1]
+            az = pos[o + 2, 2] - pos[o, 2]
+            bx = pos[o + 3, 0] - pos[o + 1, 0]
+            by = pos[o + 3, 1] - pos[o + 1, 1]
+            bz = pos[o + 3, 2] - pos[o + 1, 2]
+            diag02 = not ((bx * bx + by * by + bz * bz) < (ax * ax + ay * ay + az * az))
+        if diag02:
+            tv[t, 0], tv[t, 1], tv[t, 2] = o, o + 1, o + 2
+            tv[t + 1, 0], tv[t + 1, 1], tv[t + 1, 2] = o, o + 2, o + 3
+        else:
+            tv[t, 0], tv[t, 1], tv[t, 2] = o, o + 1, o + 3
+            tv[t + 1, 0], tv[t + 1, 1], tv[t + 1, 2] = o + 1, o + 2, o + 3
+        tface[t] = f
+        tface[t + 1] = f
+        t += 2
+    return tv, tface
+
+
+@njit(cache=True, nogil=True)
+def _tex_area2(uv, a, b, c):
+    t21x = uv[b, 0] - uv[a, 0]
+    t21y = uv[b, 1] - uv[a, 1]
+    t31x = uv[c, 0] - uv[a, 0]
+    t31y = uv[c, 1] - uv[a, 1]
+    return abs(t21x * t31y - t21y * t31x)
+
+
+@njit(cache=True, nogil=True)
+def _triangle_frames(pos, uv, wv, tface):
+    """Per good triangle: unit dP/du signed by orientation, orientation, and 'group with any' (no UV area or
+    no derivative). Then a quad's two triangles are forced to one orientation (the one of larger UV area)."""
+    ng = wv.shape[0]
+    tang = np.zeros((ng, 3), np.float32)
+    orient = np.zeros(ng, np.bool_)
+    gwa = np.ones(ng, np.bool_)
+    one = np.float32(1.0)
+    for t in range(ng):
+        a = wv[t, 0]
+        b = wv[t, 1]
+        c = wv[t, 2]
+        t21x = uv[b, 0] - uv[a, 0]
+        t21y = uv[b, 1] - uv[a, 1]
+        t31x = uv[c, 0] - uv[a, 0]
+        t31y = uv[c, 1] - uv[a, 1]
+        d1x = pos[b, 0] - pos[a, 0]
+        d1y = pos[b, 1] - pos[a, 1]
+        d1z = pos[b, 2] - pos[a, 2]
+        d2x = pos[c, 0] - pos[a, 0]
+        d2y = pos[c, 1] - pos[a, 1]
+        d2z = pos[c, 2] - pos[a, 2]
+        area = t21x * t31y - t21y * t31x
+        osx = t31y * d1x - t21y * d2x
+        osy = t31y * d1y - t21y * d2y
+        osz = t31y * d1z - t21y * d2z
+        otx = -t31x * d1x + t21x * d2x
+        oty = -t31x * d1y + t21x * d2y
+        otz = -t31x * d1z + t21x * d2z
+        orient[t] = area > 0
+        if abs(area) > _FLT_MIN:
+            len_os2 = osx * osx + osy * osy + osz * osz
+            len_ot2 = otx * otx + oty * oty + otz * otz
+            s = one if orient[t] else -one
+            if len_os2 > _FLT_MIN:
+                scale = s / np.sqrt(len_os2)
+                tang[t, 0] = osx * scale
+                tang[t, 1] = osy * scale
+                tang[t, 2] = osz * scale
+                if len_ot2 > _FLT_MIN:
+                    gwa[t] = False
+    for t in range(ng - 1):
+        if tface[t] != tface[t + 1] or orient[t] == orient[t + 1]:
+            continue
+        first = gwa[t + 1] or (
+            _tex_area2(uv, wv[t, 0], wv[t, 1], wv[t, 2]) >= _tex_area2(uv, wv[t + 1, 0], wv[t + 1, 1], wv[t + 1, 2])
+        )
+        if first:
+            orient[t + 1] = orient[t]
+        else:
+            orient[t] = orient[t + 1]
+    return tang, orient, gwa
+
+
+@njit(cache=True, nogil=True)
+def _neighbors(wv, nslots):
+    """Neighbour across each edge (v[i], v[i+1]): the first later triangle (in triangle order) holding the same
+    welded edge reversed whose edge is still free (Blender's pairing, also for non-manifold edges)."""
+    ng = wv.shape[0]
+    start = np.zeros(nslots + 1, np.int64)
+    for t in range(ng):
+        for i in range(3):
+            start[wv[t, i] + 1] += 1
+    for v in range(nslots):
+        start[v + 1] += start[v]
+    fill = start[:-1].copy()
+    inc = np.empty(3 * ng, np.int64)  # 3*t + corner, grouped by vertex, in triangle order
+    for t in range(ng):
+        for i in range(3):
+            v = wv[t, i]
+            inc[fill[v]] = 3 * t + i
+            fill[v] += 1
+    nb = np.full((ng, 3), -1, np.int64)
+    for t in range(ng):
+        for i in range(3):
+            if nb[t, i] != -1:
+                continue
+            i0 = wv[t, i]
+            i1 = wv[t, (i + 1) % 3]
+            if start[i0 + 1] - start[i0] <= start[i1 + 1] - start[i1]:
+                for k in range(start[i0], start[i0 + 1]):
+                    t2 = inc[k] // 3
+                    if t2 <= t:
+                        continue
+                    e = (inc[k] % 3 + 2) % 3  # edge (v[c-1], v[c]) must be (i1, i0)
+                    if wv[t2, e] == i1 and nb[t2, e] == -1:
+                        nb[t, i] = t2
+                        nb[t2, e] = t
+                        break
+            else:
+                for k in range(start[i1], start[i1 + 1]):
+                    t2 = inc[k] // 3
+                    if t2 <= t:
+                        continue
+                    e = inc[k] % 3  # edge (v[c], v[c+1]) must be (i1, i0)
+                    if wv[t2, (e + 1) % 3] == i0 and nb[t2, e] == -1:
+                        nb[t, i] = t2
+                        nb[t2, e] = t
+                        break
+    return nb
+
+
+@njit(cache=True, nogil=True)
+def _groups(wv, nb, orient, gwa):
+    """MikkTSpace's vertex groups: from each unassigned corner of a triangle with UV area, walk the triangles
+    around its vertex through shared edges (left, then right, depth first) while the orientation matches.
+    A triangle without UV area takes the orientation of the first group that reaches it. Updates orient."""
+    ng = wv.shape[0]
+    grp = np.full((ng, 3), -1, np.int64)
+    g_rep = np.empty(3 * ng, np.int64)
+    g_orient = np.empty(3 * ng, np.bool_)
+    stack = np.empty(2 * 3 * ng + 4, np.int64)
+    count = 0
+    for t in range(ng):
+        for i in range(3):
+            if gwa[t] or grp[t, i] != -1:
+                continue
+            g = count
+            count += 1
+            rep = wv[t, i]
+            go = orient[t]
+            g_rep[g] = rep
+            g_orient[g] = go
+            grp[t, i] = g
+            sp = 0
+            stack[sp] = nb[t, (i + 2) % 3]  # right, visited after the left subtree
+            stack[sp + 1] = nb[t, i]  # left
+            sp += 2
+            while sp > 0:
+                sp -= 1
+                tt = stack[sp]
+                if tt < 0:
+                    continue
+                j = 0
+                while j < 3 and wv[tt, j] != rep:
+                    j += 1
+                if j == 3 or grp[tt, j] != -1:
+                    continue
+                if gwa[tt] and grp[tt, 0] == -1 and grp[tt, 1] == -1 and grp[tt, 2] == -1:
+                    orient[tt] = go
+                if orient[tt] != go:
+                    continue
+                grp[tt, j] = g
+                stack[sp] = nb[tt, (j + 2) % 3]
+                stack[sp + 1] = nb[tt, j]
+                sp += 2
+    return grp, g_rep[:count].copy(), g_orient[:count].copy()
+
+
+@njit(cache=True, nogil=True)
+def _group_tangents(pos, nrm, wv, tang, gwa, grp, ngroups):
+    """Sum per group of each triangle's tangent projected onto the corner's normal plane, weighted by the corner
+    angle in that plane; normalised."""
+    gt = np.zeros((ngroups, 3), np.float32)
+    ng = wv.shape[0]
+    lo = np.float32(-1.0)
+    hi = np.float32(1.0)
+    for t in range(ng):
+        if gwa[t]:
+            continue
+        for i in range(3):
+            g = grp[t, i]
+            if g == -1:
+                continue
+            a = wv[t, i]
+            b = wv[t, (i + 1) % 3]
+            c = wv[t, (i + 2) % 3]
+            nx, ny, nz = nrm[a, 0], nrm[a, 1], nrm[a, 2]
+            e1 = _project3(nx, ny, nz, pos[b, 0] - pos[a, 0], pos[b, 1] - pos[a, 1], pos[b, 2] - pos[a, 2])
+            e2 = _project3(nx, ny, nz, pos[c, 0] - pos[a, 0], pos[c, 1] - pos[a, 1], pos[c, 2] - pos[a, 2])
+            cos = e1[0] * e2[0] + e1[1] * e2[1] + e1[2] * e2[2]
+            cos = min(max(cos, lo), hi)
+            w = _fast_acosf(cos)
+            p = _project3(nx, ny, nz, tang[t, 0], tang[t, 1], tang[t, 2])
+            gt[g, 0] += p[0] * w
+            gt[g, 1] += p[1] * w
+            gt[g, 2] += p[2] * w
+    for g in range(ngroups):
+        gt[g, 0], gt[g, 1], gt[g, 2] = _normalize3(gt[g, 0], gt[g, 1], gt[g, 2])
+    return gt
+
+
+@njit(cache=True, nogil=True)
+def _mikk_core(pos, nrm, uv, key, face_off):
+    """Slot tangents (S,3) float32 and orientations (S,) for the faces given by face_off."""
+    nslots = pos.shape[0]
+    tv, tface = _initial_triangles(pos, uv, face_off)
+    wv = _weld(tv, key)
+    nt = tv.shape[0]
+
+    # Degenerate triangles (two equal positions) go last, in order; a quad with one of them is marked.
+    degen = np.zeros(nt, np.bool_)
+    for t in range(nt):
+        a, b, c = wv[t, 0], wv[t, 1], wv[t, 2]
+        pab = pos[a, 0] == pos[b, 0] and pos[a, 1] == pos[b, 1] and pos[a, 2] == pos[b, 2]
+        pac = pos[a, 0] == pos[c, 0] and pos[a, 1] == pos[c, 1] and pos[a, 2] == pos[c, 2]
+        pbc = pos[b, 0] == pos[c, 0] and pos[b, 1] == pos[c, 1] and pos[b, 2] == pos[c, 2]
+        degen[t] = pab or pac or pbc
+    quad_one_degen = np.zeros(nt, np.bool_)
+    for t in range(nt - 1):
+        if tface[t] == tface[t + 1] and degen[t] != degen[t + 1]:
+            quad_one_degen[t] = True
+            quad_one_degen[t + 1] = True
+    order = np.concatenate((np.flatnonzero(~degen), np.flatnonzero(degen)))
+    ng = nt - int(degen.sum())
+    wv = wv[order]
+    tv = tv[order]
+    tface = tface[order]
+    quad_one_degen = quad_one_degen[order]
+
+    ts = np.zeros((nslots, 3), np.float32)
+    ts[:, 0] = 1.0
+    ts_orient = np.zeros(nslots, np.bool_)
+    if ng == 0:
+        return ts, ts_orient
+
+    good = wv[:ng]
+    tang, orient, gwa = _triangle_frames(pos, uv, good, tface[:ng])
+    nb = _neighbors(good, nslots)
+    grp, g_rep, g_orient = _groups(good, nb, orient, gwa)
+    gt = _group_tangents(pos, nrm, good, tang, gwa, grp, g_rep.shape[0])
+
+    counter = np.zeros(nslots, np.int64)
+    for t in range(ng):
+        for i in range(3):
+            g = grp[t, i]
+            if g == -1:
+                continue
+            s = tv[t, i]
+            if counter[s] == 0:
+                ts[s, 0], ts[s, 1], ts[s, 2] = gt[g, 0], gt[g, 1], gt[g, 2]
+            elif not (ts[s, 0] == gt[g, 0] and ts[s, 1] == gt[g, 1] and ts[s, 2] == gt[g, 2]):
+                ts[s, 0], ts[s, 1], ts[s, 2] = _normalize3(ts[s, 0] + gt[g, 0], ts[s, 1] + gt[g, 1], ts[s, 2] + gt[g, 2])
+            counter[s] += 1
+            ts_orient[s] = g_orient[g]
+
+    if ng < nt:
+        # Degenerate triangles copy the space of the first good corner with the same welded vertex ...
+        first = np.full(nslots, -1, np.int64)
+        for t in range(ng):
+            for i in range(3):
+                if first[wv[t, i]] == -1:
+                    first[wv[t, i]] = 3 * t + i
+        for t in range(ng, nt):
+            if quad_one_degen[t]:
+                continue
+            for i in range(3):
+                e = first[wv[t, i]]
+                if e == -1:
+                    continue
+                src = tv[e // 3, e % 3]
+                dst = tv[t, i]
+                ts[dst, 0], ts[dst, 1], ts[dst, 2] = ts[src, 0], ts[src, 1], ts[src, 2]
+                ts_orient[dst] = ts_orient[src]
+        # ... and the missing corner of a quad with one good triangle copies the good corner at its position.
+        for t in range(ng):
+            if not quad_one_degen[t]:
+                continue
+            o = face_off[tface[t]]
+            flag = 0
+            for i in range(3):
+                flag |= 1 << (tv[t, i] - o)
+            missing = 0
+            if flag & 2 == 0:
+                missing = 1
+            elif flag & 4 == 0:
+                missing = 2
+            elif flag & 8 == 0:
+                missing = 3
+            dst = o + missing
+            for i in range(3):
+                src = tv[t, i]
+                if pos[src, 0] == pos[dst, 0] and pos[src, 1] == pos[dst, 1] and pos[src, 2] == pos[dst, 2]:
+                    ts[dst, 0], ts[dst, 1], ts[dst, 2] = ts[src, 0], ts[src, 1], ts[src, 2]
+                    ts_orient[dst] = ts_orient[src]
+                    break
+    return ts, ts_orient
