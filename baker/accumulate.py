@@ -9,7 +9,7 @@ is the same on any number of cores.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 WEIGHT = 3
 
@@ -40,28 +40,34 @@ def accumulate(frags, values: np.ndarray, buffer: np.ndarray, coverage: np.ndarr
     _accumulate(frags.texel, frags.area, values, int(first_texel), buffer, coverage)
 
 
-@njit(cache=True, nogil=True, parallel=False)
-def _resolve_normals(buffer, out):
-    for p in range(buffer.shape[0]):
+@njit(cache=True, nogil=True, parallel=True)
+def _resolve_normals(buffer, background, out, covered):
+    for p in prange(buffer.shape[0]):
         x = buffer[p, 0]
         y = buffer[p, 1]
         z = buffer[p, 2]
         length = np.sqrt(x * x + y * y + z * z)
         if buffer[p, WEIGHT] > 0.0 and length > 0.0:
-            out[p, 0] = x / length
-            out[p, 1] = y / length
-            out[p, 2] = z / length
+            out[p, 0] = 0.5 * x / length + 0.5
+            out[p, 1] = 0.5 * y / length + 0.5
+            out[p, 2] = 0.5 * z / length + 0.5
+            covered[p] = True
         else:
-            out[p, 0] = 0.0
-            out[p, 1] = 0.0
-            out[p, 2] = 0.0
+            out[p, 0] = background[0]
+            out[p, 1] = background[1]
+            out[p, 2] = background[2]
+            covered[p] = False
 
 
-def resolve_normals(buffer: np.ndarray) -> np.ndarray:
-    """Unit normals (texels, 3) float32 from the summed channels 0-2; zero where nothing hit."""
+def resolve_normals(buffer: np.ndarray, background=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+    """Encoded normals rgb = n/2 + 1/2 (texels, 3) float32 from the summed channels 0-2, and the covered mask.
+
+    Texels that no ray hit get `background` (already encoded).
+    """
     out = np.empty((buffer.shape[0], 3), np.float32)
-    _resolve_normals(buffer, out)
-    return out
+    covered = np.empty(buffer.shape[0], np.bool_)
+    _resolve_normals(buffer, np.asarray(background, np.float32), out, covered)
+    return out, covered
 
 
 def resolve_channels(buffer: np.ndarray, first: int, count: int = 3) -> np.ndarray:

@@ -153,6 +153,31 @@ def _col_range(poly, m, gw):
     return max(int(math.floor(lo)), 0), min(int(math.ceil(hi)), gw)
 
 
+@njit(cache=True, inline="always")
+def _full_columns(poly, m, j):
+    """Columns [a, b) whose whole texel lies inside the band polygon (convex, clipped to rows [j, j+1]).
+
+    A texel is inside when its top corners lie on the polygon's top edge span and its bottom corners on the
+    bottom one; clipping puts those vertices exactly on y = j and y = j + 1.
+    """
+    top_lo = math.inf
+    top_hi = -math.inf
+    bot_lo = math.inf
+    bot_hi = -math.inf
+    for k in range(m):
+        if poly[k, 1] == j:
+            top_lo = min(top_lo, poly[k, 0])
+            top_hi = max(top_hi, poly[k, 0])
+        elif poly[k, 1] == j + 1.0:
+            bot_lo = min(bot_lo, poly[k, 0])
+            bot_hi = max(bot_hi, poly[k, 0])
+    lo = max(top_lo, bot_lo)
+    hi = min(top_hi, bot_hi)
+    if not (lo <= hi):
+        return 0, 0
+    return int(math.ceil(lo)), int(math.floor(hi))
+
+
 @njit(cache=True, nogil=True, parallel=True)
 def _count(xy, gw, y0, y1):
     n = xy.shape[0]
@@ -198,13 +223,17 @@ def _write(xy, gw, y0, y1, sub, width, starts, texel, area, triangle, bary):
             if m < 3:
                 continue
             ia, ib = _col_range(poly, m, gw)
+            fa, fb = _full_columns(poly, m, float(j))
             for i in range(ia, ib):
-                q = _clip(poly, m, band, 0, float(i), True)
-                q = _clip(band, q, piece, 0, float(i + 1), False)
-                a, cx, cy = (0.0, 0.0, 0.0)
-                if q >= 3:
-                    a, cx, cy = _area_centroid(piece, q)
-                a = abs(a)
+                if i >= fa and i < fb:  # the whole texel lies inside: no clipping needed
+                    a, cx, cy = 1.0, i + 0.5, j + 0.5
+                else:
+                    q = _clip(poly, m, band, 0, float(i), True)
+                    q = _clip(band, q, piece, 0, float(i + 1), False)
+                    a, cx, cy = (0.0, 0.0, 0.0)
+                    if q >= 3:
+                        a, cx, cy = _area_centroid(piece, q)
+                    a = abs(a)
                 triangle[k] = t
                 if a > 0.0:
                     texel[k] = (j // sub) * width + (i // sub)

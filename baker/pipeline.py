@@ -155,11 +155,10 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
     report_progress("fill", 0.9)
     images = {}
     with prof.stage("ConvertTo32BitNormalized", 1):
-        normals = resolve_normals(buffer).reshape(height, width, 3)
-        covered = (buffer[:, 3] > 0).reshape(height, width)
-        encoded = normals * 0.5 + 0.5
         background = FLAT_TANGENT if settings.space == "tangent" else (0.0, 0.0, 0.0)
-        encoded[~covered] = background
+        encoded, covered = resolve_normals(buffer, background)
+        encoded = encoded.reshape(height, width, 3)
+        covered = covered.reshape(height, width)
     with prof.stage("FilterUncastPixels", 1):
         encoded = _fill(encoded, covered, settings)
     images["normal"] = encoded

@@ -1,0 +1,153 @@
+"""`make bench`: the project's measuring tool.
+
+Runs whole `meshbake bake` commands (process start, imports, mesh loading and encoding included) on fixed pairs,
+reports the median wall time of several runs, the peak RSS and rays per second, and the stage profile of the
+last run. With --vs-blender PYTHON (a virtual environment's python that has bpy 5.0.1), Blender bakes the same
+pair in the same run and the ratio is printed. Results go to bench-results/<timestamp>.json and are compared
+with the previous file there.
+
+usage: python -m benchmarks [--quick] [--runs N] [--only NAME ...] [--vs-blender PYTHON]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared"
+SPOT = SHARED / "meshes" / "spot"
+RESULTS = ROOT / "bench-results"
+DATA = RESULTS / "data"
+
+# name, low, high, size, extra CLI options, Blender options (front = back = D ⇒ --extrusion D --max-ray 2D)
+SPOT_RAYS = ["--front", "0.06", "--back", "0.06"]
+SPHERE_RAYS = ["--front", "0.07", "--back", "0.07"]
+
+
+def cases(quick: bool):
+    spot = (str(SPOT / "spot_low.obj"), str(SPOT / "spot_high.obj"))
+    out = [
+        ("spot-1024", *spot, 1024, SPOT_RAYS, 0.06),
+        ("spot-2048", *spot, 2048, SPOT_RAYS, 0.06),
+        ("spot-2048-16spp", *spot, 2048, SPOT_RAYS + ["--samples", "16"], 0.06),
+        ("spot-2048-nearest", *spot, 2048, SPOT_RAYS + ["--rays", "nearest"], 0.06),
+        ("spot-4096", *spot, 4096, SPOT_RAYS, 0.06),
+    ]
+    for sub in (6,) if quick else (6, 8):
+        low, high = sphere_pair(sub)
+        out.append((f"sphere{sub}-2048", low, high, 2048, SPHERE_RAYS + ["--space", "object"], 0.07))
+    return out
+
+
+def sphere_pair(sub: int) -> tuple[str, str]:
+    """The bumpy sphere of shared/tools, generated once into bench-results/data."""
+    folder = DATA / f"sphere{sub}"
+    if not (folder / "sphere_high.obj").exists():
+        folder.mkdir(parents=True, exist_ok=True)
+        subprocess.run([sys.executable, str(SHARED / "tools" / "make_sphere_pair.py"), str(folder), str(sub)],
+                       check=True, stdout=subprocess.DEVNULL)
+    return str(folder / "sphere_low.obj"), str(folder / "sphere_high.obj")
+
+
+def run_measured(cmd: list[str]) -> tuple[float, str]:
+    """(wall seconds, stdout) of one child process."""
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stderr.decode()[-2000:]}")
+    return wall, proc.stdout.decode()
+
+
+def meshbake(low, high, outdir, size, extra) -> list[str]:
+    return [sys.executable, "-m", "baker.cli", low, high, "-o", outdir, "--size", str(size), "--json", *extra]
+
+
+def bench_case(name, low, high, size, extra, distance, runs, blender):
+    with tempfile.TemporaryDirectory() as tmp:
+        # One run to fill numba's cache, not counted.
+        run_measured(meshbake(low, high, tmp, size, extra))
+        walls, rss, report = [], 0, None
+        for _ in range(runs):
+            wall, out = run_measured(_isolated(meshbake(low, high, tmp, size, extra)))
+            walls.append(wall)
+            rss = max(rss, _peak_from(out))
+            report = json.loads(out[out.index("{"):out.rindex("}") + 1])
+        row = {"case": name, "size": size, "options": extra, "runs": runs,
+               "median_s": round(statistics.median(walls), 4), "min_s": round(min(walls), 4),
+               "peak_rss_mib": rss, "rays": report["rays"]["cast"],
+               "rays_per_s": round(report["rays"]["cast"] / max(_stage(report, "RayCastVoxelGrid"), 1e-9)),
+               "stages": {s["stage"]: s["self_s"] for s in report["stages"]}}
+        if blender:
+            space = "OBJECT" if "object" in extra else "TANGENT"
+            cmd = [blender, str(SHARED / "tools" / "blender_bake.py"), low, high, os.path.join(tmp, "b.exr"),
+                   "--size", str(size), "--space", space, "--extrusion", str(distance),
+                   "--max-ray", str(2 * distance), "--margin", "16"]
+            if "--samples" in extra:
+                cmd += ["--samples", extra[extra.index("--samples") + 1]]
+            _, out = run_measured(cmd)
+            line = [ln for ln in out.splitlines() if ln.startswith("{")][-1]
+            row["blender_bake_s"] = json.loads(line)["bake_s"]
+            row["speedup_vs_blender"] = round(row["blender_bake_s"] / row["median_s"], 2)
+        return row
+
+
+def _isolated(cmd):
+    """Run the command under a tiny wrapper that prints its own peak RSS, so runs don't mix."""
+    code = ("import resource, runpy, sys; sys.argv = sys.argv[1:]; "
+            "import atexit; atexit.register(lambda: print('PEAK_RSS_KB', "
+            "resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)); runpy.run_module('baker.cli', run_name='__main__')")
+    return [cmd[0], "-c", code, *cmd[3:]]
+
+
+def _peak_from(out: str) -> int:
+    for line in out.splitlines():
+        if line.startswith("PEAK_RSS_KB"):
+            return int(line.split()[1]) // 1024
+    return 0
+
+
+def _stage(report, name):
+    return sum(s["self_s"] for s in report["stages"] if s["stage"] == name)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks")
+    ap.add_argument("--quick", action="store_true", help="skip the 1.3M-triangle sphere")
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--only", nargs="*", help="case names to run")
+    ap.add_argument("--vs-blender", metavar="PYTHON", help="python of a virtual environment with bpy 5.0.1")
+    args = ap.parse_args(argv)
+    rows = []
+    for case in cases(args.quick):
+        if args.only and case[0] not in args.only:
+            continue
+        row = bench_case(*case, args.runs, args.vs_blender)
+        rows.append(row)
+        ratio = f"  {row['speedup_vs_blender']}x vs Blender {row['blender_bake_s']} s" if args.vs_blender else ""
+        print(f"{row['case']:<20} {row['median_s']:8.3f} s  peak {row['peak_rss_mib']:5d} MiB  "
+              f"{row['rays_per_s'] / 1e6:6.1f} Mrays/s{ratio}", flush=True)
+        print("    " + "  ".join(f"{k} {v:.3f}" for k, v in row["stages"].items()), flush=True)
+    RESULTS.mkdir(exist_ok=True)
+    previous = sorted(RESULTS.glob("bench-*.json"))
+    path = RESULTS / time.strftime("bench-%Y%m%d-%H%M%S.json")
+    path.write_text(json.dumps({"machine": os.uname().nodename, "cpus": os.cpu_count(), "rows": rows}, indent=2))
+    if previous:
+        old = {r["case"]: r for r in json.loads(previous[-1].read_text())["rows"]}
+        for r in rows:
+            if r["case"] in old:
+                print(f"{r['case']:<20} {old[r['case']]['median_s']:.3f} s → {r['median_s']:.3f} s "
+                      f"({previous[-1].name})")
+    print(f"results: {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

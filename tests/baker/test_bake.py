@@ -1,0 +1,109 @@
+"""Whole bakes against closed forms and Blender's reference maps."""
+import numpy as np
+import pytest
+from PIL import Image
+
+from baker.io import load_mesh
+from baker.pipeline import bake
+from baker.settings import BakeSettings
+
+
+def angles(a, b):
+    """Degrees between two (…, 3) vector fields."""
+    na = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-12)
+    nb = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-12)
+    return np.degrees(np.arccos(np.clip((na * nb).sum(-1), -1, 1)))
+
+
+def read_png_vectors(path):
+    """A 16-bit normal map decoded as n = 2·rgb − 1 (pypng: Pillow reads 16-bit RGB as 8-bit)."""
+    import png
+
+    w, h, rows, info = png.Reader(filename=str(path)).asDirect()
+    image = np.vstack([np.asarray(r, np.float64) for r in rows]).reshape(h, w, info["planes"])
+    return image[..., :3] / (2 ** info["bitdepth"] - 1) * 2 - 1
+
+
+def texel_centre_points(mesh, width, height):
+    """For every texel whose centre lies inside a low triangle in UV: (rows, cols, 3D point). A plain rasterizer."""
+    rows, cols, points = [], [], []
+    uv = mesh.corner_uvs
+    corners = mesh.positions[mesh.triangles]
+    for t in range(len(uv)):
+        x = uv[t, :, 0] * width
+        y = (1 - uv[t, :, 1]) * height
+        xs = np.arange(int(np.floor(x.min())), int(np.ceil(x.max())) + 1)
+        ys = np.arange(int(np.floor(y.min())), int(np.ceil(y.max())) + 1)
+        gx, gy = np.meshgrid(xs + 0.5, ys + 0.5)
+        det = (x[1] - x[0]) * (y[2] - y[0]) - (x[2] - x[0]) * (y[1] - y[0])
+        if det == 0:
+            continue
+        b1 = ((gx - x[0]) * (y[2] - y[0]) - (gy - y[0]) * (x[2] - x[0])) / det
+        b2 = ((x[1] - x[0]) * (gy - y[0]) - (y[1] - y[0]) * (gx - x[0])) / det
+        inside = (b1 > 1e-6) & (b2 > 1e-6) & (b1 + b2 < 1 - 1e-6)
+        inside &= (gx > 0) & (gx < width) & (gy > 0) & (gy < height)
+        b1, b2 = b1[inside], b2[inside]
+        p = (1 - b1 - b2)[:, None] * corners[t, 0] + b1[:, None] * corners[t, 1] + b2[:, None] * corners[t, 2]
+        rows.append(np.floor(gy[inside]).astype(int))
+        cols.append(np.floor(gx[inside]).astype(int))
+        points.append(p)
+    return np.concatenate(rows), np.concatenate(cols), np.concatenate(points)
+
+
+def test_sphere_object_space_matches_the_closed_form(meshes):
+    low = load_mesh(meshes / "sphere" / "icosphere3_smart_uv.obj", require_uvs=True)
+    high = load_mesh(meshes / "sphere" / "icosphere5_smart_uv.obj")
+    size = 512
+    result = bake(low, high, BakeSettings(size=size, space="object", front=0.05, back=0.05, padding=0))
+    normals = result.images["normal"] * 2 - 1
+    rows, cols, points = texel_centre_points(low, size, size)
+    error = angles(normals[rows, cols], points)  # the unit sphere's normal at p is p, up to the radial offset
+    assert len(error) > 50_000
+    assert np.median(error) < 0.1, np.median(error)
+    assert np.percentile(error, 95) < 0.25, np.percentile(error, 95)
+
+
+@pytest.fixture(scope="module")
+def spot(meshes):
+    return (load_mesh(meshes / "spot" / "spot_low.obj", require_uvs=True),
+            load_mesh(meshes / "spot" / "spot_high.obj"))
+
+
+@pytest.fixture(scope="module")
+def coverage(reference):
+    return np.asarray(Image.open(reference / "spot" / "spot_coverage_1024.png").convert("L")) > 127
+
+
+@pytest.mark.parametrize("rays", ["outside-in", "nearest"])
+def test_spot_object_space_matches_blender(spot, reference, coverage, rays):
+    low, high = spot
+    result = bake(low, high, BakeSettings(size=1024, space="object", front=0.06, back=0.06, padding=0, rays=rays))
+    ref = read_png_vectors(reference / "spot" / "spot_normal_object_1024.png")
+    error = angles(result.images["normal"] * 2 - 1, ref)[coverage]
+    assert np.median(error) < 0.5, np.median(error)
+    assert np.percentile(error, 95) < 2.0, np.percentile(error, 95)
+
+
+def test_report_counts_every_ray(spot):
+    low, high = spot
+    report = bake(low, high, BakeSettings(size=128, space="object", front=0.06, back=0.06)).report
+    assert report["rays"]["cast"] == report["rays"]["hits"] + report["rays"]["misses"]
+    assert report["rays"]["cast"] > 128 * 128 * 0.5
+    assert report["grid"]["records"] >= high.triangle_count
+    names = [s["stage"] for s in report["stages"]]
+    assert {"VoxelizeMesh", "FragmentTriangle", "RayCastVoxelGrid", "FilterUncastPixels"} <= set(names)
+
+
+def test_result_is_the_same_on_one_thread_and_on_all(spot):
+    import numba
+
+    low, high = spot
+    settings = BakeSettings(size=256, space="object", front=0.06, back=0.06, samples=4)
+    many = bake(low, high, settings).images["normal"]
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        one = bake(low, high, settings).images["normal"]
+    finally:
+        numba.set_num_threads(threads)
+    assert np.array_equal(one, many)
