@@ -1,0 +1,1 @@
+"""Workers: the worker process (worker.py) and the supervisor that keeps the pool full (pool.py)."""

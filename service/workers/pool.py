@@ -1,0 +1,174 @@
+"""The supervisor: spawns the worker processes, replaces those that die, re-queues (or fails) their jobs,
+re-queues jobs whose lease expired, and kills a worker whose canceled bake does not stop in time."""
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import secrets
+import shutil
+import signal
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .worker import EXIT_PARENT_GONE, EXIT_WARM_UP_FAILED, WorkerSpec, worker_main
+
+log = logging.getLogger("meshbake.supervisor")
+
+
+def describe_exit(code: int | None, warm: bool) -> str:
+    if code is None:
+        return "worker vanished"
+    if code < 0:
+        try:
+            name = signal.Signals(-code).name
+        except ValueError:
+            name = "unknown signal"
+        return f"worker exited with signal {-code} ({name})"
+    if code == EXIT_WARM_UP_FAILED:
+        return "worker failed to warm up"
+    if code == EXIT_PARENT_GONE:
+        return "worker lost its supervisor"
+    return f"worker exited with code {code}" + ("" if warm else " during warm-up")
+
+
+@dataclass
+class Slot:
+    index: int
+    generation: int = 0
+    worker_id: str = ""
+    process: multiprocessing.process.BaseProcess | None = None
+    ready: object = None
+    respawn_at: float = 0.0
+    backoff: float = 0.0
+    workdir: Path | None = None
+    restarts: int = 0
+    started: float = field(default_factory=time.monotonic)
+
+
+class WorkerPool:
+    MONITOR = 0.2  # seconds between looks at the workers
+    EXPIRY_CHECK = 1.0
+
+    def __init__(self, config, store, metrics, *, work_root: Path):
+        self.config, self.store, self.metrics = config, store, metrics
+        self.ctx = multiprocessing.get_context("spawn")
+        self.shutdown = self.ctx.Event()
+        self.instance = f"{socket.gethostname()}-{os.getpid()}-{secrets.token_hex(3)}"
+        self.work_root = Path(work_root)
+        self.slots = [Slot(i) for i in range(config.workers)]
+        self._stopping = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> None:
+        shutil.rmtree(self.work_root, ignore_errors=True)  # left by a previous run; its jobs' leases will expire
+        self.work_root.mkdir(parents=True, exist_ok=True)
+        for slot in self.slots:
+            self._spawn(slot)
+        self._thread = threading.Thread(target=self._monitor, name="meshbake-supervisor", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 15.0) -> None:
+        self._stopping.set()
+        self.shutdown.set()  # workers cancel their bake, give the job back to the queue, and exit
+        deadline = time.monotonic() + timeout
+        for slot in self.slots:
+            if slot.process is not None:
+                slot.process.join(max(0.0, deadline - time.monotonic()))
+        for slot in self.slots:
+            p = slot.process
+            if p is not None and p.is_alive():
+                log.warning("worker %s did not stop in %.0f s; killing it", slot.worker_id, timeout)
+                p.kill()
+                p.join(5)
+            if p is not None:
+                self.store.lost_worker(slot.worker_id, "service stopped during the bake", self.config.max_attempts)
+        if self._thread is not None:
+            self._thread.join(5)
+
+    # ------------------------------------------------------------------ state
+    def counts(self) -> dict[str, int]:
+        alive = warm = 0
+        for slot in self.slots:
+            p = slot.process
+            if p is not None and p.is_alive():
+                alive += 1
+                if slot.ready is not None and slot.ready.is_set():
+                    warm += 1
+        return {"configured": len(self.slots), "alive": alive, "warm": warm}
+
+    def pids(self) -> list[int]:
+        return [s.process.pid for s in self.slots if s.process is not None and s.process.is_alive()]
+
+    # ------------------------------------------------------------------ internals
+    def _spawn(self, slot: Slot) -> None:
+        slot.generation += 1
+        slot.worker_id = f"{self.instance}/w{slot.index}.{slot.generation}"
+        slot.workdir = self.work_root / f"w{slot.index}.{slot.generation}"
+        c = self.config
+        spec = WorkerSpec(
+            worker_id=slot.worker_id, database_url=c.resolved_database_url, data=str(Path(c.data).resolve()),
+            workdir=str(slot.workdir), threads=c.threads_per_worker(), lease_seconds=c.lease_seconds,
+            poll_interval=c.poll_interval, parent_pid=os.getpid(), zip_max_total=c.max_unzipped_bytes,
+            zip_max_ratio=c.max_zip_ratio, zip_max_members=c.max_zip_members, retention_seconds=c.retention_seconds)
+        slot.ready = self.ctx.Event()
+        slot.process = self.ctx.Process(target=worker_main, args=(spec, slot.ready, self.shutdown),
+                                        name=f"meshbake-worker-{slot.index}", daemon=True)
+        slot.process.start()
+        slot.started = time.monotonic()
+        log.info("started worker %s (pid %d, %d threads)", slot.worker_id, slot.process.pid, spec.threads)
+
+    def _reap(self, slot: Slot) -> None:
+        p = slot.process
+        warm = slot.ready is not None and slot.ready.is_set()
+        reason = describe_exit(p.exitcode, warm)
+        p.join(0)
+        slot.process = None
+        if slot.workdir is not None:
+            shutil.rmtree(slot.workdir, ignore_errors=True)
+        for job_id, status in self.store.lost_worker(slot.worker_id, reason, self.config.max_attempts):
+            log.warning("job %s: %s; now %s", job_id, reason, status)
+        if self._stopping.is_set():
+            return
+        slot.restarts += 1
+        self.metrics.worker_restart()
+        # A worker that dies before it is warm would die again at once: back off, up to a minute.
+        slot.backoff = 0.0 if warm else min(60.0, max(1.0, slot.backoff * 2))
+        slot.respawn_at = time.monotonic() + slot.backoff
+        log.warning("%s (%s); replacing it%s", reason, slot.worker_id,
+                    f" in {slot.backoff:.0f} s" if slot.backoff else "")
+
+    def _enforce_cancels(self) -> None:
+        by_id = {s.worker_id: s for s in self.slots if s.process is not None}
+        for job_id, owner in self.store.overdue_cancels(self.config.cancel_grace):
+            slot = by_id.get(owner)
+            if slot is None:
+                continue  # another instance's worker, or one already gone: its lease will expire
+            reason = (f"canceled by request; the bake did not stop within {self.config.cancel_grace:g} s, "
+                      "so its worker was replaced")
+            if self.store.force_cancel(job_id, reason):
+                log.warning("job %s: %s", job_id, reason)
+                slot.process.kill()
+
+    def _monitor(self) -> None:
+        last_expiry = 0.0
+        while not self._stopping.is_set():
+            try:
+                for slot in self.slots:
+                    if slot.process is not None and not slot.process.is_alive():
+                        self._reap(slot)
+                    if slot.process is None and not self._stopping.is_set() and time.monotonic() >= slot.respawn_at:
+                        self._spawn(slot)
+                self._enforce_cancels()
+                if time.monotonic() - last_expiry >= self.EXPIRY_CHECK:
+                    last_expiry = time.monotonic()
+                    for job_id, status in self.store.requeue_expired(self.config.max_attempts):
+                        log.warning("job %s: lease expired; now %s", job_id, status)
+            except Exception:
+                log.exception("supervisor step failed")
+            self._stopping.wait(self.MONITOR)
