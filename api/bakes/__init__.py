@@ -1,0 +1,1 @@
+"""The bakes domain of the API: /v1/bakes."""

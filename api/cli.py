@@ -1,0 +1,82 @@
+"""The `meshbake` command. Kept import-light: `serve` imports FastAPI, uvicorn and SQLAlchemy when it runs, and
+`bake` imports only the baker's CLI, so neither pays for the other."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _add_serve(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser("serve", help="run the HTTP service with its worker pool (embedded mode)",
+                       description="Run the REST service and its workers. Every option can also be set by its "
+                                   "environment variable (MESHBAKE_HOST, MESHBAKE_PORT, …); a flag wins over the "
+                                   "environment. See README.md, Configuration.")
+    p.add_argument("--host", help="address to listen on (MESHBAKE_HOST, default 127.0.0.1)")
+    p.add_argument("--port", type=int, help="port to listen on (MESHBAKE_PORT, default 8000)")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="worker processes; the cores are split between them (MESHBAKE_WORKERS, default 1)")
+    p.add_argument("--threads", type=int, metavar="N",
+                   help="numba threads per worker (MESHBAKE_THREADS, default cores / workers)")
+    p.add_argument("--data", metavar="DIR",
+                   help="folder for the job database, uploads and results (MESHBAKE_DATA, default ./meshbake-data)")
+    p.add_argument("--database-url", help="SQLAlchemy URL of the job store (MESHBAKE_DATABASE_URL, default SQLite "
+                                          "in DATA)")
+    p.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
+    return p
+
+
+def serve(args) -> int:
+    import logging
+
+    from pydantic import ValidationError
+
+    from service.config import ServiceConfig
+
+    flags = {"host": args.host, "port": args.port, "workers": args.workers, "threads": args.threads,
+             "data": args.data, "database_url": args.database_url}
+    try:
+        config = ServiceConfig(**{k: v for k, v in flags.items() if v is not None})
+    except ValidationError as exc:
+        for err in exc.errors():
+            name = "MESHBAKE_" + "_".join(str(p) for p in err["loc"]).upper()
+            print(f"meshbake serve: {name}: {err['msg']}", file=sys.stderr)
+        return 2
+
+    import uvicorn
+
+    from api.app import create_app
+
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    uvicorn.run(create_app(config), host=config.host, port=config.port, log_level=args.log_level,
+                timeout_graceful_shutdown=5)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = argparse.ArgumentParser(prog="meshbake", description="Bake normal maps and other maps from a "
+                                     "high-poly mesh onto a low-poly mesh's UV layout.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    _add_serve(sub)
+    bake = sub.add_parser("bake", help="bake maps from the command line", add_help=False)
+    # Only a `bake` command line imports the baker's CLI (and builds its options).
+    baker_cli = None
+    if argv[:1] == ["bake"]:
+        try:
+            from baker import cli as baker_cli
+        except ImportError as exc:
+            print(f"meshbake bake is not available: {exc}", file=sys.stderr)
+            return 2
+        bake.add_argument("-h", "--help", action="help", help="show this help message and exit")
+        baker_cli.add_arguments(bake)
+    args = parser.parse_args(argv)
+    if args.command == "serve":
+        return serve(args)
+    if args.command == "bake":
+        return int(baker_cli.run(args) or 0)
+    parser.error(f"unknown command {args.command!r}")
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
