@@ -12,21 +12,9 @@ import numpy as np
 from numba import njit, prange
 
 from .raycast import _interpolate
+from .tangents import _bitangent_one, _encode_one
 
 SPACES = {"object": 0, "tangent": 1}
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _solve_tbn(tx, ty, tz, bx, by, bz, nx, ny, nz, vx, vy, vz):
-    """x with x·T + y·B + z·N = v (Cramer's rule on the columns T, B, N), normalised."""
-    det = (tx * (by * nz - bz * ny) - bx * (ty * nz - tz * ny) + nx * (ty * bz - tz * by))
-    x = (vx * (by * nz - bz * ny) - bx * (vy * nz - vz * ny) + nx * (vy * bz - vz * by)) / det
-    y = (tx * (vy * nz - vz * ny) - vx * (ty * nz - tz * ny) + nx * (ty * vz - tz * vy)) / det
-    z = (tx * (by * vz - bz * vy) - bx * (ty * vz - tz * vy) + vx * (ty * bz - tz * by)) / det
-    length = math.sqrt(x * x + y * y + z * z)
-    if length > 0.0 and length < math.inf:
-        return x / length, y / length, z / length
-    return 0.0, 0.0, 1.0
 
 
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
@@ -61,18 +49,15 @@ def _shade_normals(hit_tri, hit_bary, frag_tri, frag_bary, high_nrm, low_nrm, lo
                 by = 0.0
                 bz = 0.0
                 for k, w in ((0, b0), (1, b1), (2, b2)):
-                    s = low_sign[t, k]
                     ct = low_tan[t, k]
                     cn = low_nrm[t, k]
-                    bx += w * s * (cn[1] * ct[2] - cn[2] * ct[1])
-                    by += w * s * (cn[2] * ct[0] - cn[0] * ct[2])
-                    bz += w * s * (cn[0] * ct[1] - cn[1] * ct[0])
+                    cx, cy, cz = _bitangent_one(low_sign[t, k], ct[0], ct[1], ct[2], cn[0], cn[1], cn[2])
+                    bx += w * cx
+                    by += w * cy
+                    bz += w * cz
             else:
-                s = low_sign[t, 0]
-                bx = s * (ny * tz - nz * ty)
-                by = s * (nz * tx - nx * tz)
-                bz = s * (nx * ty - ny * tx)
-            vx, vy, vz = _solve_tbn(tx, ty, tz, bx, by, bz, nx, ny, nz, vx, vy, vz)
+                bx, by, bz = _bitangent_one(low_sign[t, 0], tx, ty, tz, nx, ny, nz)
+            vx, vy, vz = _encode_one(vx, vy, vz, tx, ty, tz, bx, by, bz, nx, ny, nz)
             if green_down:
                 vy = -vy
         values[f, 0] = vx

@@ -107,3 +107,20 @@ def test_result_is_the_same_on_one_thread_and_on_all(spot):
     finally:
         numba.set_num_threads(threads)
     assert np.array_equal(one, many)
+
+
+def test_spot_tangent_space_matches_blender(spot, reference, coverage):
+    low, high = spot
+    result = bake(low, high, BakeSettings(size=1024, space="tangent", front=0.06, back=0.06, padding=0))
+    ref = read_png_vectors(reference / "spot" / "spot_normal_tangent_1024.png")
+    error = angles(result.images["normal"] * 2 - 1, ref)[coverage]
+    assert np.median(error) < 0.5, np.median(error)
+    assert np.percentile(error, 95) < 2.0, np.percentile(error, 95)
+
+
+def test_green_down_flips_only_the_green_channel(spot):
+    low, high = spot
+    up = bake(low, high, BakeSettings(size=128, front=0.06, back=0.06, padding=0, green="up")).images["normal"]
+    down = bake(low, high, BakeSettings(size=128, front=0.06, back=0.06, padding=0, preset="unreal")).images["normal"]
+    np.testing.assert_array_equal(up[..., [0, 2]], down[..., [0, 2]])
+    np.testing.assert_allclose(up[..., 1], 1 - down[..., 1], atol=1e-6)
