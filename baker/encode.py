@@ -1,0 +1,467 @@
+"""Writing maps to files: 8/16-bit PNG (our own encoder), OpenEXR, masks, and dashboard previews.
+
+Conventions for every writer here:
+
+* ``image`` is float ``(H, W, C)`` with C in {1, 3, 4} (a 2-D array is taken as C = 1), row 0 is the
+  top of the image, and values are clipped to [0, 1]; NaN is written as 0.
+* PNG quantises with ``round(v * 255)`` / ``round(v * 65535)``. For float32 input in [0, 1] the
+  product is exact in float64 and is never a tie except at v = 0.5, so round-half-up (what the
+  kernel does) and Python's round-half-even agree on every input.
+* ``colorspace="srgb"`` applies the sRGB transfer function (IEC 61966-2-1) before quantising
+  and tags the PNG with an sRGB chunk; ``"linear"`` (data and normal maps) writes values as given.
+  EXR always stores the (clipped) float values as given, whatever the colorspace.
+
+Why the PNG encoder is ours: Pillow cannot write 16-bit RGB and pypng is slow. Rows are quantised
+and filtered by a parallel numba kernel, then the scanline bytes are deflated in chunks on a thread
+pool (zlib releases the GIL), each chunk ending in a sync flush so that the pieces form one zlib
+stream, with the Adler-32 combined from the per-chunk checksums. Each piece is its own IDAT chunk,
+so nothing large is ever concatenated. The filter (Paeth) and zlib settings (level 1, Z_RLE) were
+chosen by measurement on baked-looking normal maps: see ``_FILTER`` and ``_ZSTRATEGY``.
+
+OpenEXR, Pillow and pypng are never imported here at module level; only ``exr`` imports OpenEXR.
+"""
+from __future__ import annotations
+
+import functools
+import os
+import struct
+import threading
+import zlib
+from pathlib import Path
+
+import numpy as np
+from numba import njit, prange
+
+__all__ = ["FORMATS", "COLORSPACES", "write_image", "write_mask", "encode_png", "to_preview_png", "srgb_encode"]
+
+FORMATS = ("png8", "png16", "exr")
+COLORSPACES = ("linear", "srgb")
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_COLOR_TYPE = {1: 0, 3: 2, 4: 6}  # channels -> PNG colour type (grey, RGB, RGBA)
+
+# PNG filter for every row. Measured on 2048² UV-layout normal maps (charts on a flat background),
+# deflated with Z_RLE: 16-bit smooth: none 18.1 MB, up 8.2, sub 8.6, Paeth 7.6; 16-bit with noise:
+# up 9.41, Paeth 9.42; 8-bit: up 0.83, Paeth 0.80. Paeth is never worse than ~1% and up to 7% better.
+_FILTER = 4
+# zlib: Z_RLE beat the default strategy at levels 1-3 on those maps in both size and speed
+# (16-bit smooth, Paeth: L1 7.81 MB 217 ms, L2 7.71 MB 241 ms, RLE 7.64 MB 140 ms).
+_ZLEVEL = 1
+_ZSTRATEGY = zlib.Z_RLE
+_ZLIB_HEADER = b"\x78\x01"  # deflate, 32 KiB window, "fastest" level; (0x78 * 256 + 0x01) % 31 == 0
+_WINDOW = 32768
+_ROW_BAND = 32  # rows per parallel task of the filter kernel (the row above each band is redone)
+_SERIAL_BYTES = 1 << 20  # below this many scanline bytes, deflate in one piece on this thread
+_MIN_CHUNK = 1 << 20
+_ADLER_MOD = 65521
+
+
+# --------------------------------------------------------------------------------------------
+# validation
+
+
+def _check_colorspace(colorspace: str) -> None:
+    if colorspace not in COLORSPACES:
+        raise ValueError(f"colorspace must be one of {COLORSPACES}, not {colorspace!r}")
+
+
+def _as_image(image) -> np.ndarray:
+    """(H, W, C) float32, C-contiguous; C in {1, 3, 4}."""
+    a = np.asarray(image)
+    if a.ndim == 2:
+        a = a[:, :, None]
+    if a.ndim != 3 or a.shape[2] not in (1, 3, 4):
+        raise ValueError(f"image must be (H, W, C) with C in 1, 3, 4; got shape {a.shape}")
+    if a.shape[0] < 1 or a.shape[1] < 1:
+        raise ValueError(f"image must be at least 1x1; got shape {a.shape}")
+    if not np.issubdtype(a.dtype, np.floating):
+        raise TypeError(f"image must hold floats in [0, 1]; got dtype {a.dtype}")
+    return np.ascontiguousarray(a, dtype=np.float32)
+
+
+# --------------------------------------------------------------------------------------------
+# sRGB
+
+
+def srgb_encode(linear):
+    """The sRGB transfer function (linear light -> encoded), float64, on values clipped to [0, 1]."""
+    v = np.clip(np.asarray(linear, dtype=np.float64), 0.0, 1.0)
+    return np.where(v <= 0.0031308, 12.92 * v, 1.055 * np.power(v, 1.0 / 2.4) - 0.055)
+
+
+@functools.lru_cache(maxsize=2)
+def _srgb_tables(maxval: int):
+    """Exact lookup tables for q(v) = floor(srgb_encode(v) * maxval + 0.5) over float32 v in [0, 1].
+
+    thresholds[k] (k = 1..maxval) is the smallest float32 v with q(v) >= k, found by bisection over
+    float32 bit patterns (which order like the values for v >= 0); thresholds[maxval + 1] = inf.
+    start[b] = q(b / grid): the code at the start of bucket b; the kernel walks up from there, which
+    takes at most one or two steps because no bucket spans more than about one code.
+    """
+    k = np.arange(1, maxval + 1)
+    lo = np.zeros(maxval, np.int64)
+    hi = np.full(maxval, 0x3F800000, np.int64)  # bits of 1.0f, where q = maxval
+    while np.any(lo < hi):
+        mid = (lo + hi) // 2
+        v = mid.astype(np.uint32).view(np.float32)
+        ok = np.floor(srgb_encode(v) * maxval + 0.5) >= k
+        hi = np.where(ok, mid, hi)
+        lo = np.where(ok, lo, mid + 1)
+    thresholds = np.empty(maxval + 2, np.float32)
+    thresholds[0] = -np.inf
+    thresholds[1:-1] = lo.astype(np.uint32).view(np.float32)
+    thresholds[-1] = np.inf
+    grid = 1 << 20 if maxval > 255 else 1 << 14
+    starts = np.arange(grid + 1, dtype=np.float64) / grid
+    start = np.searchsorted(thresholds[1:-1], starts.astype(np.float32), side="right").astype(np.int32)
+    return thresholds, start, float(grid)
+
+
+_NO_TABLE_F = np.empty(0, np.float32)
+_NO_TABLE_I = np.empty(0, np.int32)
+
+
+# --------------------------------------------------------------------------------------------
+# kernels
+
+
+@njit(cache=True, nogil=True)
+def _filter_row(cur, prev, dst, bpp, filt):
+    """PNG-filter one row of raw bytes `cur` (row above: `prev`) into dst = [filter type, bytes...].
+
+    Loops index shifted slices with the bare loop variable so that numba drops its negative-index
+    checks and LLVM vectorises them (Paeth: 3.5 -> 0.7 ns per byte).
+    """
+    n = cur.size
+    dst[0] = filt
+    out = dst[1:]
+    if filt == 0:
+        for i in range(n):
+            out[i] = cur[i]
+        return
+    first = min(bpp, n)
+    if filt == 1:
+        for i in range(first):
+            out[i] = cur[i]
+    else:  # up and Paeth: left and upper-left are 0 in the first pixel, where Paeth predicts "up"
+        for i in range(first if filt == 4 else n):
+            out[i] = (np.int32(cur[i]) - np.int32(prev[i])) & 255
+    if filt == 2 or n <= bpp:
+        return
+    m = n - bpp
+    left = cur[:m]
+    here = cur[bpp:]
+    up = prev[bpp:]
+    upleft = prev[:m]
+    rest = out[bpp:]
+    if filt == 1:
+        for j in range(m):
+            rest[j] = (np.int32(here[j]) - np.int32(left[j])) & 255
+    else:
+        for j in range(m):
+            a = np.int32(left[j])
+            b = np.int32(up[j])
+            c = np.int32(upleft[j])
+            pa = abs(b - c)
+            pb = abs(a - c)
+            pc = abs(a + b - 2 * c)
+            bc = b if pb <= pc else c
+            pred = a if pa <= min(pb, pc) else bc
+            rest[j] = (np.int32(here[j]) - pred) & 255
+
+
+@njit(cache=True, nogil=True)
+def _quantise_row(row, maxval, thresholds, start, grid, q):
+    """Clip a row of float32 samples to [0, 1] (NaN -> 0) and quantise to 0..maxval into q."""
+    n = row.size
+    if thresholds.size == 0:
+        for i in range(n):
+            v = np.float64(row[i])
+            v = v if v > 0.0 else 0.0
+            v = v if v < 1.0 else 1.0
+            q[i] = np.int32(v * maxval + 0.5)
+    else:
+        for i in range(n):
+            v = row[i]
+            v = v if v > 0.0 else np.float32(0.0)
+            v = v if v < 1.0 else np.float32(1.0)
+            k = start[np.int64(np.float64(v) * grid)]
+            while v >= thresholds[k + 1]:
+                k += 1
+            q[i] = k
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _png_rows_float(img, channels, maxval, thresholds, start, grid, filt):
+    """(H, W*C) float32 -> (H, 1 + W*C*bytes) filtered PNG scanlines. Parallel over bands of rows."""
+    h, n = img.shape
+    bps = 2 if maxval > 255 else 1
+    rb = n * bps
+    bpp = channels * bps
+    out = np.empty((h, rb + 1), np.uint8)
+    nbands = (h + _ROW_BAND - 1) // _ROW_BAND
+    for band in prange(nbands):
+        y0 = band * _ROW_BAND
+        y1 = min(h, y0 + _ROW_BAND)
+        prev = np.zeros(rb, np.uint8)
+        cur = np.empty(rb, np.uint8)
+        q = np.empty(n, np.int32)
+        for y in range(max(0, y0 - 1), y1):
+            _quantise_row(img[y], maxval, thresholds, start, grid, q)
+            if bps == 2:  # big-endian samples
+                hi = cur[0::2]
+                lo = cur[1::2]
+                for i in range(n):
+                    hi[i] = q[i] >> 8
+                    lo[i] = q[i] & 255
+            else:
+                for i in range(n):
+                    cur[i] = q[i]
+            if y >= y0:
+                _filter_row(cur, prev, out[y], bpp, filt)
+            prev, cur = cur, prev
+    return out
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _png_rows_u8(img, channels, filt):
+    """(H, W*C) uint8 samples -> (H, 1 + W*C) filtered PNG scanlines."""
+    h, n = img.shape
+    out = np.empty((h, n + 1), np.uint8)
+    zero = np.zeros(n, np.uint8)
+    for y in prange(h):
+        _filter_row(img[y], img[y - 1] if y > 0 else zero, out[y], channels, filt)
+    return out
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _box_downscale(img, factor):
+    """Mean of each factor x factor box (partial boxes at the right/bottom edge average what they hold).
+
+    Values are clipped to [0, 1] (NaN -> 0) before averaging, like every writer here.
+    """
+    h, w, c = img.shape
+    oh = (h + factor - 1) // factor
+    ow = (w + factor - 1) // factor
+    out = np.empty((oh, ow, c), np.float32)
+    for oy in prange(oh):
+        acc = np.zeros((ow, c), np.float64)
+        y0 = oy * factor
+        y1 = min(h, y0 + factor)
+        for y in range(y0, y1):
+            for x in range(w):
+                ox = x // factor
+                for ch in range(c):
+                    v = np.float64(img[y, x, ch])
+                    v = v if v > 0.0 else 0.0
+                    v = v if v < 1.0 else 1.0
+                    acc[ox, ch] += v
+        for ox in range(ow):
+            n = (y1 - y0) * (min(w, (ox + 1) * factor) - ox * factor)
+            for ch in range(c):
+                out[oy, ox, ch] = acc[ox, ch] / n
+    return out
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _clipped_planes(img):
+    """(H, W, C) float32 -> (C, H, W) float32 planes clipped to [0, 1], NaN -> 0 (for EXR)."""
+    h, w, c = img.shape
+    out = np.empty((c, h, w), np.float32)
+    for y in prange(h):
+        for x in range(w):
+            for ch in range(c):
+                v = img[y, x, ch]
+                v = v if v > 0.0 else np.float32(0.0)
+                out[ch, y, x] = v if v < 1.0 else np.float32(1.0)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# PNG container and parallel deflate
+
+
+def _chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(data, zlib.crc32(kind)))
+
+
+def adler32_combine(adler1: int, adler2: int, len2: int) -> int:
+    """Adler-32 of A + B from adler32(A), adler32(B) and len(B) (both checksums started from 1)."""
+    a1, b1 = adler1 & 0xFFFF, adler1 >> 16
+    a2, b2 = adler2 & 0xFFFF, adler2 >> 16
+    n = len2 % _ADLER_MOD
+    a = (a1 + a2 - 1) % _ADLER_MOD
+    b = (b1 + b2 + n * a1 - n) % _ADLER_MOD
+    return (b << 16) | a
+
+
+def _deflate_piece(data: memoryview, start: int, stop: int, last: bool):
+    """Raw-deflate data[start:stop], primed with the 32 KiB before it, as one IDAT chunk's payload.
+
+    Returns (head, piece, adler32 of the input, running CRC of the chunk so far). The first piece's
+    head is the zlib header; the last one's Adler-32 trailer is added once all are known.
+    """
+    if start > 0:
+        co = zlib.compressobj(_ZLEVEL, zlib.DEFLATED, -15, 9, _ZSTRATEGY, zdict=data[max(0, start - _WINDOW):start])
+    else:
+        co = zlib.compressobj(_ZLEVEL, zlib.DEFLATED, -15, 9, _ZSTRATEGY)
+    part = data[start:stop]
+    piece = co.compress(part) + co.flush(zlib.Z_FINISH if last else zlib.Z_SYNC_FLUSH)
+    head = _ZLIB_HEADER if start == 0 else b""
+    crc = zlib.crc32(piece, zlib.crc32(b"IDAT" + head))
+    return head, piece, zlib.adler32(part), crc
+
+
+def _workers() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _idat_chunks(data: memoryview) -> list:
+    """The zlib stream of `data` as a list of byte strings: whole IDAT chunks, in file order."""
+    n = len(data)
+    workers = _workers()
+    if n < _SERIAL_BYTES or workers == 1:
+        bounds = [(0, n)]
+        pieces = [_deflate_piece(data, 0, n, True)]
+    else:
+        count = max(1, min(4 * workers, n // _MIN_CHUNK))
+        bounds = [(n * i // count, n * (i + 1) // count) for i in range(count)]
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=min(workers, count)) as pool:
+            futures = [pool.submit(_deflate_piece, data, a, b, i == count - 1) for i, (a, b) in enumerate(bounds)]
+            pieces = [f.result() for f in futures]
+    adler = pieces[0][2]
+    for (_, _, piece_adler, _), (a, b) in zip(pieces[1:], bounds[1:]):
+        adler = adler32_combine(adler, piece_adler, b - a)
+    out = []
+    last = len(pieces) - 1
+    for i, (head, piece, _, crc) in enumerate(pieces):
+        tail = struct.pack(">I", adler) if i == last else b""
+        out.append(struct.pack(">I", len(head) + len(piece) + len(tail)) + b"IDAT" + head)
+        out.append(piece)
+        out.append(tail + struct.pack(">I", zlib.crc32(tail, crc)))
+    return out
+
+
+def _png_parts(scanlines: np.ndarray, width: int, height: int, bitdepth: int, channels: int, srgb: bool) -> list:
+    ihdr = struct.pack(">IIBBBBB", width, height, bitdepth, _COLOR_TYPE[channels], 0, 0, 0)
+    parts = [_PNG_SIGNATURE, _chunk(b"IHDR", ihdr)]
+    if srgb:
+        parts.append(_chunk(b"sRGB", b"\x00"))  # rendering intent: perceptual
+    parts.extend(_idat_chunks(memoryview(scanlines.reshape(-1))))
+    parts.append(_chunk(b"IEND", b""))
+    return parts
+
+
+def _png_parts_from_float(img: np.ndarray, bitdepth: int, colorspace: str) -> list:
+    h, w, c = img.shape
+    maxval = 65535 if bitdepth == 16 else 255
+    if colorspace == "srgb":
+        thresholds, start, grid = _srgb_tables(maxval)
+    else:
+        thresholds, start, grid = _NO_TABLE_F, _NO_TABLE_I, 0.0
+    scanlines = _png_rows_float(img.reshape(h, w * c), c, maxval, thresholds, start, grid, _FILTER)
+    return _png_parts(scanlines, w, h, bitdepth, c, colorspace == "srgb")
+
+
+def encode_png(image, bitdepth: int = 16, colorspace: str = "linear") -> bytes:
+    """The PNG file bytes of `image` (see the module doc) at 8 or 16 bits per sample."""
+    if bitdepth not in (8, 16):
+        raise ValueError(f"bitdepth must be 8 or 16, not {bitdepth!r}")
+    _check_colorspace(colorspace)
+    return b"".join(_png_parts_from_float(_as_image(image), bitdepth, colorspace))
+
+
+# --------------------------------------------------------------------------------------------
+# files
+
+
+def _temp_path(path: Path) -> Path:
+    return path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+
+
+def _write_parts(path: Path, parts: list) -> None:
+    """Write to a temporary file beside `path`, then rename: readers never see half a map."""
+    tmp = _temp_path(path)
+    try:
+        with open(tmp, "wb") as f:
+            for part in parts:
+                f.write(part)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _write_exr(path: Path, img: np.ndarray, half: bool) -> None:
+    import OpenEXR
+
+    planes = _clipped_planes(img)
+    if half:
+        planes = planes.astype(np.float16)
+    names = ("Y",) if img.shape[2] == 1 else ("R", "G", "B", "A")[: img.shape[2]]
+    channels = {name: planes[i] for i, name in enumerate(names)}
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    tmp = _temp_path(path)
+    try:
+        with OpenEXR.File(header, channels) as exr:
+            exr.write(str(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_image(path, image, format: str, colorspace: str = "linear", *, half: bool = False) -> Path:
+    """Write `image` (float (H, W, C), C in 1/3/4, [0, 1], row 0 on top) to `path`; return the Path.
+
+    format: "png8" | "png16" | "exr". colorspace: "linear" (data and normal maps) or "srgb" (colour
+    maps; PNG only, EXR stores linear floats as given). half=True stores EXR channels as HALF.
+    EXR channels are R, G, B(, A), or Y for one channel, ZIP-compressed.
+    """
+    if format not in FORMATS:
+        raise ValueError(f"format must be one of {FORMATS}, not {format!r}")
+    _check_colorspace(colorspace)
+    img = _as_image(image)
+    path = Path(path)
+    if format == "exr":
+        _write_exr(path, img, half)
+    else:
+        _write_parts(path, _png_parts_from_float(img, 16 if format == "png16" else 8, colorspace))
+    return path
+
+
+def write_mask(path, mask) -> Path:
+    """Write a bool (H, W) mask as an 8-bit greyscale PNG: True -> 255, False -> 0."""
+    m = np.asarray(mask)
+    if m.dtype != np.bool_:
+        raise TypeError(f"mask must be bool; got dtype {m.dtype}")
+    if m.ndim != 2 or m.shape[0] < 1 or m.shape[1] < 1:
+        raise ValueError(f"mask must be (H, W) with H, W >= 1; got shape {m.shape}")
+    samples = np.ascontiguousarray(m).view(np.uint8) * np.uint8(255)
+    h, w = m.shape
+    path = Path(path)
+    _write_parts(path, _png_parts(_png_rows_u8(samples, 1, _FILTER), w, h, 8, 1, False))
+    return path
+
+
+def to_preview_png(image, max_side: int = 512, colorspace: str = "linear") -> bytes:
+    """8-bit PNG bytes of `image` shrunk by an integer box filter so that neither side passes max_side.
+
+    For the dashboard, whatever format the map is written in (EXR included): give it the same float
+    image. The factor is ceil(max(H, W) / max_side); boxes are averaged on the clipped linear values
+    and the sRGB transfer (colorspace="srgb") is applied after averaging. Images that already fit are
+    written at full size.
+    """
+    if isinstance(max_side, bool) or not isinstance(max_side, (int, np.integer)) or max_side < 1:
+        raise ValueError(f"max_side must be a positive integer, not {max_side!r}")
+    _check_colorspace(colorspace)
+    img = _as_image(image)
+    factor = -(-max(img.shape[0], img.shape[1]) // int(max_side))
+    if factor > 1:
+        img = _box_downscale(img, factor)
+    return b"".join(_png_parts_from_float(img, 8, colorspace))
