@@ -27,7 +27,6 @@ MAX_FRAGMENTS_PER_BAND = 1 << 22  # about 100 MB of fragment, hit and value arra
 CHUNK = 1 << 20  # fragments per kernel call: the grain of progress reports and cancel checks
 FLAT_TANGENT = (0.5, 0.5, 1.0)  # empty texels of a tangent-space map, as Blender writes them
 EXTENSIONS = {"png8": "png", "png16": "png", "exr": "exr"}
-MAP_KINDS = {"normal": ("png16", "linear"), "miss": ("png8", "linear")}
 
 
 @dataclass
@@ -90,8 +89,9 @@ def _bands(corner_uvs: np.ndarray, width: int, height: int, sub: int) -> list[tu
 def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = None,
          progress: Progress | None = None, cancel: CancelCheck | None = None) -> BakeResult:
     """Bake the maps of `settings` from high onto low's UV layout."""
-    from .accumulate import new_buffer, accumulate, resolve_normals
+    from .accumulate import accumulate, new_buffer, resolve_channels, resolve_normals
     from .fragment import fragment
+    from .maps import REGISTRY, Hits, SampleContext, accumulated
     from .raycast import cast_samples
     from .report import Profile
     from .shade import shade_normals
@@ -105,6 +105,10 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
             raise Canceled("the bake was canceled")
 
     _check_inputs(low, high, cage)
+    missing = [m for m in settings.maps if m not in REGISTRY]
+    if missing:
+        raise SettingsError(f"map {missing[0]!r} is not available in this version", field="maps")
+    aux = accumulated(settings.maps)
     front, back = _ray_distances(low, settings)
     width, height = settings.size
     sub = int(round(math.sqrt(settings.samples)))
@@ -125,7 +129,9 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
         push = smooth_normals(low.positions, low.triangles)  # averaged across hard edges: no gaps at splits
         cage_corners = low_corners + settings.cage_offset * push.astype(np.float64)
 
-    buffer, coverage = new_buffer(width * height)
+    ctx = SampleContext(settings, grid, low, high, low_corners, low_normals, high_normals, tangents, signs,
+                        front, back)
+    buffer, coverage = new_buffer(width * height, len(aux))
     rays = hits = fragments_total = 0
     bands = _bands(low.corner_uvs, width, height, sub)
     with prof.stage("GenerateNormalMap"):
@@ -138,12 +144,18 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
                 check_cancel()
                 part = _slice(frags, start, start + CHUNK)
                 with prof.stage("RayCastVoxelGrid", len(part)):
-                    hit_tri, hit_bary, _ = cast_samples(grid, settings.rays, part, low_corners, low_normals,
-                                                        cage_corners, front, back, settings.ignore_backfaces)
+                    hit_tri, hit_bary, hit_dist = cast_samples(grid, settings.rays, part, low_corners,
+                                                               low_normals, cage_corners, front, back,
+                                                               settings.ignore_backfaces)
                 with prof.stage("ShadeNormals", len(part)):
                     shade_normals(hit_tri, hit_bary, part, high_normals, low_normals, tangents, signs,
                                   settings.space, settings.bitangent == "per-vertex", settings.green_up,
                                   values[start:start + CHUNK])
+                hits_part = Hits(hit_tri, hit_bary, hit_dist)
+                for k, spec in enumerate(aux):
+                    with prof.stage("Sample:" + spec.name, len(part)):
+                        c = 4 + 3 * k
+                        spec.sampler(ctx, part, hits_part, values[start:start + CHUNK, c:c + 3])
                 rays += int(np.count_nonzero(part.texel >= 0))
                 hits += int(np.count_nonzero(hit_tri >= 0))
                 done = (band_index + (start + len(part)) / max(len(frags), 1)) / len(bands)
@@ -160,8 +172,18 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
         encoded = encoded.reshape(height, width, 3)
         covered = covered.reshape(height, width)
     with prof.stage("FilterUncastPixels", 1):
-        encoded = _fill(encoded, covered, settings)
-    images["normal"] = encoded
+        images["normal"] = _fill(encoded, covered, settings)
+    report_maps = {}
+    for k, spec in enumerate(aux):
+        with prof.stage("Resolve:" + spec.name, 1):
+            mean = resolve_channels(buffer, 4 + 3 * k).reshape(height, width, 3)
+            image = spec.resolve(ctx, mean, covered, report_maps) if spec.resolve else mean
+            image = np.ascontiguousarray(image, np.float32)
+            image[~covered] = spec.background
+        with prof.stage("FilterUncastPixels", 1):
+            images[spec.name] = _fill(image, covered, settings)
+    if "normal" not in settings.maps:
+        del images["normal"]
     if "miss" in settings.maps:
         images["miss"] = ((coverage > 0) & (buffer[:, 3] <= 0)).reshape(height, width, 1).astype(np.float32)
     report_progress("encode", 0.95)
@@ -180,6 +202,7 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
         "fragments": fragments_total,
         "bands": len(bands),
         "rays": {"cast": rays, "hits": hits, "misses": rays - hits},
+        "maps": report_maps,
         "coverage": {"texels_covered": int(covered.sum()),
                      "texels_missed": int(((coverage > 0) & (buffer[:, 3] <= 0)).sum())},
         "threads": _threads(),
@@ -222,8 +245,10 @@ def _threads() -> int:
 
 def map_format(settings: BakeSettings, name: str) -> tuple[str, str]:
     """(format, colour space) a map is written in."""
-    default, colorspace = MAP_KINDS.get(name, ("png8", "linear"))
-    return settings.format or default, colorspace
+    from .maps import spec
+
+    entry = spec(name)
+    return settings.format or entry.default_format, entry.colorspace
 
 
 def write_outputs(result: BakeResult, outdir: str | Path, settings: BakeSettings) -> list[OutputFile]:
