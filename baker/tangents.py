@@ -50,22 +50,10 @@ def mikktspace(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
     algorithm as a quad, which re-splits it along the diagonal it chooses (shorter in UV, then in position).
     Corners that no non-degenerate triangle reaches get MikkTSpace's default: tangent +X, sign -1.
     """
-    corner_pos, corner_uv, corner_nrm = _validated_corners(mesh)
-    t = len(corner_pos)
-    if t == 0:
+    arrays = _validated(mesh)
+    if len(arrays[1]) == 0:
         return np.zeros((0, 3, 3), np.float32), np.zeros((0, 3), np.float32)
-
-    face_off, slot_src, corner_slot = _mikk_faces(mesh, corner_uv, corner_nrm)
-    pos = np.ascontiguousarray(corner_pos.reshape(-1, 3)[slot_src])
-    nrm = np.ascontiguousarray(corner_nrm.reshape(-1, 3)[slot_src])
-    uv = np.ascontiguousarray(corner_uv.reshape(-1, 2)[slot_src])
-    # Welding compares bits, as Blender's hash set does (+0 and -0 hash apart, so they never weld).
-    key = np.ascontiguousarray(np.concatenate([pos.view(np.uint32), nrm.view(np.uint32), uv.view(np.uint32)], 1))
-
-    slot_tangent, slot_orient = _mikk_core(pos, nrm, uv, key, face_off)
-    tangents = slot_tangent[corner_slot]
-    signs = np.where(slot_orient[corner_slot], np.float32(1.0), np.float32(-1.0)).astype(np.float32)
-    return tangents, signs
+    return _mikk_corners(*arrays)
 
 
 def per_triangle(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
@@ -77,37 +65,10 @@ def per_triangle(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
     dP/dV agrees with cross(N, T). Triangles with no UV area or no position area (relative to their size)
     get an arbitrary unit tangent perpendicular to the normal and sign +1.
     """
-    corner_pos, corner_uv, corner_nrm = _validated_corners(mesh)
-    p = corner_pos.astype(np.float64)
-    uv = corner_uv.astype(np.float64)
-    n = corner_nrm.astype(np.float64)
-    e_a = p[:, 1] - p[:, 0]
-    e_b = p[:, 2] - p[:, 0]
-    a = uv[:, 1] - uv[:, 0]
-    b = uv[:, 2] - uv[:, 0]
-    c = a[:, 1] * b[:, 0] - a[:, 0] * b[:, 1]
-    scale = np.maximum((a * a).sum(1), (b * b).sum(1))
-    good = np.abs(c) > 1e-12 * scale
-    # no position area either: dP/du and dP/dv would be parallel and the sign noise
-    area = np.linalg.norm(np.cross(e_a, e_b), axis=1)
-    good &= area > 1e-12 * np.maximum((e_a * e_a).sum(1), (e_b * e_b).sum(1))
-    inv_c = np.divide(1.0, c, out=np.zeros_like(c), where=good)
-    dpdu = (-b[:, 1] * inv_c)[:, None] * e_a + (a[:, 1] * inv_c)[:, None] * e_b
-    dpdv = (b[:, 0] * inv_c)[:, None] * e_a - (a[:, 0] * inv_c)[:, None] * e_b
-
-    dpdu = np.broadcast_to(dpdu[:, None, :], n.shape)
-    dpdv = np.broadcast_to(dpdv[:, None, :], n.shape)
-    tan = dpdu - (n * dpdu).sum(-1, keepdims=True) * n
-    length = np.linalg.norm(tan, axis=-1)
-    ok = good[:, None] & (length > 1e-12 * np.linalg.norm(dpdu, axis=-1)) & (length > 0)
-    tan = np.divide(tan, length[..., None], out=np.zeros_like(tan), where=ok[..., None])
-    sign = np.where((dpdv * np.cross(n, tan)).sum(-1) < 0.0, -1.0, 1.0)
-
-    bad = ~ok
-    if bad.any():
-        tan[bad] = _any_perpendicular(n[bad])
-        sign[bad] = 1.0
-    return tan.astype(np.float32), sign.astype(np.float32)
+    p32, tris, uv, nrm, _, _ = _validated(mesh)
+    positions = np.ascontiguousarray(mesh.positions, dtype=np.float64)
+    uv64 = np.ascontiguousarray(mesh.corner_uvs, dtype=np.float64)
+    return _per_triangle_kernel(positions, tris, uv64, nrm)
 
 
 def encode_tangent_space(
@@ -207,11 +168,12 @@ def _encode_one(nx, ny, nz, tx, ty, tz, bx, by, bz, sx, sy, sz):
 # --------------------------------------------------------------------------------------------------------------
 
 
-def _validated_corners(mesh: Mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(corner positions (T,3,3), uvs (T,3,2), normals (T,3,3)), all float32, or MeshError."""
+def _validated(mesh: Mesh):
+    """(positions (V,3) float32, triangles (T,3) int64, corner uvs (T,3,2) float32, corner normals (T,3,3)
+    float32, face ids (T,) int64, mesh ids (T,) int64), or MeshError."""
     tris = np.asarray(mesh.triangles)
-    if tris.ndim != 2 or tris.shape[1] != 3:
-        raise MeshError(f"triangles must be (T, 3), got {tris.shape}")
+    if tris.ndim != 2 or tris.shape[1] != 3 or not np.issubdtype(tris.dtype, np.integer):
+        raise MeshError(f"triangles must be (T, 3) integers, got {tris.shape} {tris.dtype}", field="triangles")
     t = len(tris)
     if mesh.corner_uvs is None:
         raise MeshError("the mesh has no UVs; tangents need a UV layout", field="corner_uvs")
@@ -219,103 +181,179 @@ def _validated_corners(mesh: Mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     uvs = np.asarray(mesh.corner_uvs)
     normals = np.asarray(mesh.corner_normals)
     if positions.ndim != 2 or positions.shape[1] != 3:
-        raise MeshError(f"positions must be (V, 3), got {positions.shape}")
+        raise MeshError(f"positions must be (V, 3), got {positions.shape}", field="positions")
     if uvs.shape != (t, 3, 2):
         raise MeshError(f"corner_uvs must be ({t}, 3, 2), got {uvs.shape}", field="corner_uvs")
     if normals.shape != (t, 3, 3):
         raise MeshError(f"corner_normals must be ({t}, 3, 3), got {normals.shape}", field="corner_normals")
     if t and (tris.min() < 0 or tris.max() >= len(positions)):
         raise MeshError("triangle indices out of range", field="triangles")
-    corner_pos = positions.astype(np.float32)[tris]
-    corner_uv = np.ascontiguousarray(uvs, dtype=np.float32)
-    corner_nrm = np.ascontiguousarray(normals, dtype=np.float32)
-    for name, arr in (("positions", corner_pos), ("corner_uvs", corner_uv), ("corner_normals", corner_nrm)):
+    ids = []
+    for name in ("face_ids", "mesh_ids"):
+        value = getattr(mesh, name)
+        value = np.zeros(t, np.int64) if value is None else np.asarray(value)
+        if value.shape != (t,):
+            raise MeshError(f"{name} must be ({t},), got {value.shape}", field=name)
+        ids.append(np.ascontiguousarray(value, dtype=np.int64))
+    p32 = np.ascontiguousarray(positions, dtype=np.float32)
+    uv32 = np.ascontiguousarray(uvs, dtype=np.float32)
+    nrm32 = np.ascontiguousarray(normals, dtype=np.float32)
+    if not np.isfinite(p32).all() and not np.isfinite(p32[np.unique(tris)]).all():
+        raise MeshError("positions have non-finite values (or values beyond float32)", field="positions")
+    for name, arr in (("corner_uvs", uv32), ("corner_normals", nrm32)):
         if not np.isfinite(arr).all():
             raise MeshError(f"{name} has non-finite values (or values beyond float32)", field=name)
-    if mesh.face_ids is not None and len(mesh.face_ids) != t:
-        raise MeshError(f"face_ids must be ({t},), got {np.shape(mesh.face_ids)}", field="face_ids")
-    return corner_pos, corner_uv, corner_nrm
+    return p32, np.ascontiguousarray(tris, dtype=np.int64), uv32, nrm32, ids[0], ids[1]
 
 
-def _quad_starts(mesh: Mesh, corner_uv: np.ndarray, corner_nrm: np.ndarray) -> np.ndarray:
-    """(T,) bool: triangle t and t+1 are the fan split (0,1,2),(0,2,3) of one source quad."""
-    tris = np.asarray(mesh.triangles)
-    t = len(tris)
-    out = np.zeros(t, bool)
-    if t < 2 or mesh.face_ids is None:
-        return out
-    fid = np.asarray(mesh.face_ids)
-    same = fid[:-1] == fid[1:]  # same[t]: t and t+1 share an id
-    prev_other = np.ones(t - 1, bool)
-    prev_other[1:] = ~same[:-1]
-    next_other = np.ones(t - 1, bool)
-    next_other[:-1] = ~same[1:]
-    a, b = tris[:-1], tris[1:]
-    ua = corner_uv[:-1].view(np.uint32)
-    ub = corner_uv[1:].view(np.uint32)
-    na = corner_nrm[:-1].view(np.uint32)
-    nb = corner_nrm[1:].view(np.uint32)
-    cand = (
-        same
-        & prev_other
-        & next_other
-        & (b[:, 0] == a[:, 0])
-        & (b[:, 1] == a[:, 2])
-        & (b[:, 2] != a[:, 0])
-        & (b[:, 2] != a[:, 1])
-        & (b[:, 2] != a[:, 2])
-        & (ua[:, 0] == ub[:, 0]).all(1)
-        & (ua[:, 2] == ub[:, 1]).all(1)
-        & (na[:, 0] == nb[:, 0]).all(1)
-        & (na[:, 2] == nb[:, 1]).all(1)
-    )
-    if mesh.mesh_ids is not None:
-        mid = np.asarray(mesh.mesh_ids)
-        cand &= mid[:-1] == mid[1:]
-    out[:-1] = cand
-    return out
+def _mikk_corners(p32, tris, uv32, nrm32, face_ids, mesh_ids):
+    """MikkTSpace on validated arrays: (tangents (T,3,3), signs (T,3)), float32."""
+    uv_bits = uv32.view(np.uint32)
+    nrm_bits = nrm32.view(np.uint32)
+    face_off, slot_corner, corner_slot = _mikk_layout(tris, face_ids, mesh_ids, uv_bits, nrm_bits)
+    slot_tangent, slot_orient = _mikk_core(p32, p32.view(np.uint32), tris, uv32, nrm32, uv_bits, nrm_bits,
+                                           face_off, slot_corner)
+    tangents = slot_tangent[corner_slot]
+    signs = np.where(slot_orient[corner_slot], np.float32(1.0), np.float32(-1.0)).astype(np.float32)
+    return tangents, signs
 
 
-def _mikk_faces(mesh: Mesh, corner_uv: np.ndarray, corner_nrm: np.ndarray):
-    """The faces MikkTSpace is given: quads merged back, everything else a triangle.
+@njit(cache=True, nogil=True)
+def _mikk_layout(tris, face_ids, mesh_ids, uv_bits, nrm_bits):
+    """The faces MikkTSpace is given: a source quad (exactly two consecutive triangles with one face id and
+    mesh id, fan-split (0,1,2),(0,2,3) over four distinct vertices, their shared corners bitwise equal) becomes
+    a quad again; every other triangle is a face of its own.
 
-    Returns face_off (F+1,) int64 into the face-vertex "slots"; slot_src (S,) the flat corner (3*t + c) each
-    slot reads its data from; corner_slot (T,3) the slot each of our corners takes its tangent from.
+    Returns face_off (F+1,) into the face vertices ("slots"); slot_corner (S,) the flat corner 3*t + c each
+    slot reads its data from; corner_slot (T,3) the slot each corner takes its tangent from.
     """
-    t = len(mesh.triangles)
-    quad = _quad_starts(mesh, corner_uv, corner_nrm)
-    second = np.zeros(t, bool)
-    second[1:] = quad[:-1]
-    starts = np.flatnonzero(~second)
-    nverts = np.where(quad[starts], 4, 3)
-    face_off = np.zeros(len(starts) + 1, np.int64)
-    np.cumsum(nverts, out=face_off[1:])
-    s = int(face_off[-1])
-    slot_src = np.empty(s, np.int64)
-    base = face_off[:-1]
-    for k in range(3):
-        slot_src[base + k] = 3 * starts + k
-    q = quad[starts]
-    slot_src[base[q] + 3] = 3 * (starts[q] + 1) + 2
+    t_count = tris.shape[0]
+    quad = np.zeros(t_count, np.bool_)
+    n_quads = 0
+    for t in range(t_count - 1):
+        f = face_ids[t]
+        if face_ids[t + 1] != f or mesh_ids[t + 1] != mesh_ids[t]:
+            continue
+        if (t > 0 and face_ids[t - 1] == f) or (t + 2 < t_count and face_ids[t + 2] == f):
+            continue
+        if tris[t + 1, 0] != tris[t, 0] or tris[t + 1, 1] != tris[t, 2]:
+            continue
+        d = tris[t + 1, 2]
+        if d == tris[t, 0] or d == tris[t, 1] or d == tris[t, 2]:
+            continue
+        same = True
+        for k in range(2):
+            same &= uv_bits[t, 0, k] == uv_bits[t + 1, 0, k] and uv_bits[t, 2, k] == uv_bits[t + 1, 1, k]
+        for k in range(3):
+            same &= nrm_bits[t, 0, k] == nrm_bits[t + 1, 0, k] and nrm_bits[t, 2, k] == nrm_bits[t + 1, 1, k]
+        if same:
+            quad[t] = True
+            n_quads += 1
+    n_faces = t_count - n_quads
+    face_off = np.empty(n_faces + 1, np.int64)
+    slot_corner = np.empty(3 * t_count - 2 * n_quads, np.int64)
+    corner_slot = np.empty((t_count, 3), np.int64)
+    t = 0
+    f = 0
+    s = 0
+    while t < t_count:
+        face_off[f] = s
+        for k in range(3):
+            slot_corner[s + k] = 3 * t + k
+            corner_slot[t, k] = s + k
+        if quad[t]:
+            slot_corner[s + 3] = 3 * (t + 1) + 2
+            corner_slot[t + 1, 0] = s
+            corner_slot[t + 1, 1] = s + 2
+            corner_slot[t + 1, 2] = s + 3
+            s += 4
+            t += 2
+        else:
+            s += 3
+            t += 1
+        f += 1
+    face_off[n_faces] = s
+    return face_off, slot_corner, corner_slot
 
-    corner_slot = np.empty((t, 3), np.int64)
-    corner_slot[starts] = base[:, None] + np.arange(3)
-    sec = np.flatnonzero(second)
-    sec_base = face_off[np.searchsorted(starts, sec - 1)]
-    corner_slot[sec] = sec_base[:, None] + np.array([0, 2, 3])
-    return face_off, slot_src, corner_slot
+
+@njit(cache=True, nogil=True)
+def _any_perpendicular(nx, ny, nz):
+    """A unit vector perpendicular to n (float64), from the axis least along n; +X when n is zero."""
+    length = np.sqrt(nx * nx + ny * ny + nz * nz)
+    if not length > 0.0:
+        return 1.0, 0.0, 0.0
+    ux, uy, uz = nx / length, ny / length, nz / length
+    ax, ay, az = 0.0, 0.0, 0.0
+    if abs(ux) <= abs(uy) and abs(ux) <= abs(uz):
+        ax = 1.0
+    elif abs(uy) <= abs(uz):
+        ay = 1.0
+    else:
+        az = 1.0
+    d = ax * ux + ay * uy + az * uz
+    px, py, pz = ax - d * ux, ay - d * uy, az - d * uz
+    pl = np.sqrt(px * px + py * py + pz * pz)
+    return px / pl, py / pl, pz / pl
 
 
-def _any_perpendicular(n: np.ndarray) -> np.ndarray:
-    """(K,3) unit vectors perpendicular to each n (float64); +X where n is zero."""
-    n = np.asarray(n, np.float64)
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    u = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
-    axis = np.zeros_like(u)
-    axis[np.arange(len(u)), np.argmin(np.abs(u), axis=1)] = 1.0
-    p = axis - (axis * u).sum(1, keepdims=True) * u
-    p /= np.linalg.norm(p, axis=1, keepdims=True)
-    return p
+@njit(cache=True, nogil=True)
+def _per_triangle_kernel(positions, tris, uvs, normals):
+    t_count = tris.shape[0]
+    out_t = np.empty((t_count, 3, 3), np.float32)
+    out_s = np.empty((t_count, 3), np.float32)
+    for t in range(t_count):
+        i0, i1, i2 = tris[t, 0], tris[t, 1], tris[t, 2]
+        eax = positions[i1, 0] - positions[i0, 0]
+        eay = positions[i1, 1] - positions[i0, 1]
+        eaz = positions[i1, 2] - positions[i0, 2]
+        ebx = positions[i2, 0] - positions[i0, 0]
+        eby = positions[i2, 1] - positions[i0, 1]
+        ebz = positions[i2, 2] - positions[i0, 2]
+        au = uvs[t, 1, 0] - uvs[t, 0, 0]
+        av = uvs[t, 1, 1] - uvs[t, 0, 1]
+        bu = uvs[t, 2, 0] - uvs[t, 0, 0]
+        bv = uvs[t, 2, 1] - uvs[t, 0, 1]
+        c = av * bu - au * bv
+        good = abs(c) > 1e-12 * max(au * au + av * av, bu * bu + bv * bv)
+        # no position area either: dP/du and dP/dv would be parallel and the sign noise
+        cx = eay * ebz - eaz * eby
+        cy = eaz * ebx - eax * ebz
+        cz = eax * eby - eay * ebx
+        area = np.sqrt(cx * cx + cy * cy + cz * cz)
+        good = good and area > 1e-12 * max(eax * eax + eay * eay + eaz * eaz, ebx * ebx + eby * eby + ebz * ebz)
+        ux = uy = uz = vx = vy = vz = 0.0
+        if good:
+            m = -bv / c
+            n = av / c
+            ux, uy, uz = m * eax + n * ebx, m * eay + n * eby, m * eaz + n * ebz
+            m = bu / c
+            n = -au / c
+            vx, vy, vz = m * eax + n * ebx, m * eay + n * eby, m * eaz + n * ebz
+        ulen = np.sqrt(ux * ux + uy * uy + uz * uz)
+        for k in range(3):
+            nx = np.float64(normals[t, k, 0])
+            ny = np.float64(normals[t, k, 1])
+            nz = np.float64(normals[t, k, 2])
+            ok = False
+            if good:
+                d = nx * ux + ny * uy + nz * uz
+                gx, gy, gz = ux - d * nx, uy - d * ny, uz - d * nz
+                glen = np.sqrt(gx * gx + gy * gy + gz * gz)
+                ok = glen > 1e-12 * ulen and glen > 0.0
+            if ok:
+                gx, gy, gz = gx / glen, gy / glen, gz / glen
+                # sign: does dP/dV agree with cross(N, T)?
+                bx = ny * gz - nz * gy
+                by = nz * gx - nx * gz
+                bz = nx * gy - ny * gx
+                out_s[t, k] = -1.0 if vx * bx + vy * by + vz * bz < 0.0 else 1.0
+            else:
+                gx, gy, gz = _any_perpendicular(nx, ny, nz)
+                out_s[t, k] = 1.0
+            out_t[t, k, 0] = gx
+            out_t[t, k, 1] = gy
+            out_t[t, k, 2] = gz
+    return out_t, out_s
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -361,40 +399,91 @@ def _mix64(h, w):
 
 
 @njit(cache=True, nogil=True)
-def _weld(tv, key):
-    """Replace each triangle vertex slot by the first slot (in triangle order) with bitwise-equal data."""
-    nt = tv.shape[0]
-    nkey = key.shape[1]
+def _first_equal_rows(keys):
+    """For each row of a (K, W) uint32 array, the first row with the same bits (open-addressing hash)."""
+    k_rows, width = keys.shape
     size = 16
-    while size < 2 * 3 * nt:
+    while size < 2 * k_rows:
         size *= 2
     mask = np.uint64(size - 1)
     table = np.full(size, -1, np.int64)
-    out = np.empty_like(tv)
-    for t in range(nt):
-        for i in range(3):
-            k = tv[t, i]
-            h = np.uint64(0xCBF29CE484222325)
-            for j in range(nkey):
-                h = _mix64(h, key[k, j])
-            h = h * np.uint64(0x9E3779B97F4A7C15)
-            idx = np.int64((h >> np.uint64(17)) & mask)
-            while True:
-                e = table[idx]
-                if e == -1:
-                    table[idx] = k
-                    out[t, i] = k
+    out = np.empty(k_rows, np.int64)
+    for r in range(k_rows):
+        h = np.uint64(0xCBF29CE484222325)
+        for j in range(width):
+            h = _mix64(h, keys[r, j])
+        h = h * np.uint64(0x9E3779B97F4A7C15)
+        idx = np.int64((h >> np.uint64(20)) & mask)
+        while True:
+            e = table[idx]
+            if e == -1:
+                table[idx] = r
+                out[r] = r
+                break
+            equal = True
+            for j in range(width):
+                if keys[e, j] != keys[r, j]:
+                    equal = False
                     break
-                equal = True
-                for j in range(nkey):
-                    if key[e, j] != key[k, j]:
-                        equal = False
-                        break
-                if equal:
-                    out[t, i] = e
-                    break
-                idx = (idx + 1) & (size - 1)
+            if equal:
+                out[r] = e
+                break
+            idx = (idx + 1) & (size - 1)
     return out
+
+
+@njit(cache=True, nogil=True)
+def _weld_slots(p_bits, slot_vertex, n_bits, uv_bits):
+    """A representative slot per slot: slots weld when position, normal and UV are bitwise equal (as Blender's
+    hash set has it: +0 and -0 never weld). Which slot represents a class does not matter to the algorithm.
+    Positions are first merged by value over the vertices, then each vertex's few corners compared."""
+    n_slots = slot_vertex.shape[0]
+    n_verts = p_bits.shape[0]
+    canon = _first_equal_rows(p_bits)
+    start = np.zeros(n_verts + 1, np.int64)
+    for s in range(n_slots):
+        start[canon[slot_vertex[s]] + 1] += 1
+    for v in range(n_verts):
+        start[v + 1] += start[v]
+    fill = start[:-1].copy()
+    order = np.empty(n_slots, np.int64)
+    for s in range(n_slots):
+        v = canon[slot_vertex[s]]
+        order[fill[v]] = s
+        fill[v] += 1
+    rep = np.empty(n_slots, np.int64)
+    for v in range(n_verts):
+        lo = start[v]
+        hi = start[v + 1]
+        if hi - lo <= 32:
+            for a in range(lo, hi):
+                s = order[a]
+                rep[s] = s
+                for b in range(lo, a):
+                    r = order[b]
+                    if rep[r] != r:
+                        continue
+                    if (
+                        n_bits[r, 0] == n_bits[s, 0]
+                        and n_bits[r, 1] == n_bits[s, 1]
+                        and n_bits[r, 2] == n_bits[s, 2]
+                        and uv_bits[r, 0] == uv_bits[s, 0]
+                        and uv_bits[r, 1] == uv_bits[s, 1]
+                    ):
+                        rep[s] = r
+                        break
+        else:  # a vertex with very many corners: hash them rather than compare all pairs
+            sub = np.empty((hi - lo, 5), np.uint32)
+            for a in range(lo, hi):
+                s = order[a]
+                for j in range(3):
+                    sub[a - lo, j] = n_bits[s, j]
+                sub[a - lo, 3] = uv_bits[s, 0]
+                sub[a - lo, 4] = uv_bits[s, 1]
+            first = _first_equal_rows(sub)
+            for a in range(lo, hi):
+                rep[order[a]] = order[lo + first[a - lo]]
+    return rep
 
 
 @njit(cache=True, nogil=True)
@@ -638,12 +727,34 @@ def _group_tangents(pos, nrm, wv, tang, gwa, grp, ngroups):
 
 
 @njit(cache=True, nogil=True)
-def _mikk_core(pos, nrm, uv, key, face_off):
-    """Slot tangents (S,3) float32 and orientations (S,) for the faces given by face_off."""
-    nslots = pos.shape[0]
+def _mikk_core(p32, p_bits, tris, uv32, nrm32, uv_bits, nrm_bits, face_off, slot_corner):
+    """Slot tangents (S,3) float32 and orientations (S,) for the faces given by face_off / slot_corner."""
+    nslots = slot_corner.shape[0]
+    pos = np.empty((nslots, 3), np.float32)
+    nrm = np.empty((nslots, 3), np.float32)
+    uv = np.empty((nslots, 2), np.float32)
+    n_bits = np.empty((nslots, 3), np.uint32)
+    u_bits = np.empty((nslots, 2), np.uint32)
+    slot_vertex = np.empty(nslots, np.int64)
+    for s in range(nslots):
+        t = slot_corner[s] // 3
+        k = slot_corner[s] - 3 * t
+        v = tris[t, k]
+        slot_vertex[s] = v
+        for j in range(3):
+            pos[s, j] = p32[v, j]
+            nrm[s, j] = nrm32[t, k, j]
+            n_bits[s, j] = nrm_bits[t, k, j]
+        for j in range(2):
+            uv[s, j] = uv32[t, k, j]
+            u_bits[s, j] = uv_bits[t, k, j]
+    rep = _weld_slots(p_bits, slot_vertex, n_bits, u_bits)
     tv, tface = _initial_triangles(pos, uv, face_off)
-    wv = _weld(tv, key)
     nt = tv.shape[0]
+    wv = np.empty_like(tv)
+    for t in range(nt):
+        for i in range(3):
+            wv[t, i] = rep[tv[t, i]]
 
     # Degenerate triangles (two equal positions) go last, in order; a quad with one of them is marked.
     degen = np.zeros(nt, np.bool_)
@@ -687,7 +798,9 @@ def _mikk_core(pos, nrm, uv, key, face_off):
             if counter[s] == 0:
                 ts[s, 0], ts[s, 1], ts[s, 2] = gt[g, 0], gt[g, 1], gt[g, 2]
             elif not (ts[s, 0] == gt[g, 0] and ts[s, 1] == gt[g, 1] and ts[s, 2] == gt[g, 2]):
-                ts[s, 0], ts[s, 1], ts[s, 2] = _normalize3(ts[s, 0] + gt[g, 0], ts[s, 1] + gt[g, 1], ts[s, 2] + gt[g, 2])
+                ts[s, 0], ts[s, 1], ts[s, 2] = _normalize3(
+                    ts[s, 0] + gt[g, 0], ts[s, 1] + gt[g, 1], ts[s, 2] + gt[g, 2]
+                )
             counter[s] += 1
             ts_orient[s] = g_orient[g]
 

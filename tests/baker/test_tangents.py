@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from numba import njit
 
 from baker.errors import MeshError, SettingsError
 from baker.mesh import Mesh, smooth_normals
@@ -547,3 +548,28 @@ def test_encode_one_agrees_with_the_array_version():
     assert _encode_one(0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0) == (0.0, 0.0, 1.0)
     flat = encode_tangent_space(np.zeros((1, 3)), t[:1], nrm[:1], sign[:1])
     np.testing.assert_array_equal(flat, [[0.0, 0.0, 1.0]])
+
+
+@njit(cache=False)
+def _encode_in_a_kernel(n_obj, t, nrm, sign):
+    out = np.empty_like(n_obj)
+    for k in range(n_obj.shape[0]):
+        bx, by, bz = _bitangent_one(sign[k], t[k, 0], t[k, 1], t[k, 2], nrm[k, 0], nrm[k, 1], nrm[k, 2])
+        out[k, 0], out[k, 1], out[k, 2] = _encode_one(
+            n_obj[k, 0], n_obj[k, 1], n_obj[k, 2],
+            t[k, 0], t[k, 1], t[k, 2],
+            bx, by, bz,
+            nrm[k, 0], nrm[k, 1], nrm[k, 2],
+        )
+    return out
+
+
+def test_encode_one_is_callable_from_kernels():
+    rng = np.random.default_rng(10)
+    t, nrm, sign, n_obj = _random_frames(rng, 300)
+    expected = encode_tangent_space(n_obj, t, nrm, sign)
+    np.testing.assert_allclose(_encode_in_a_kernel(n_obj, t, nrm, sign), expected, rtol=1e-9, atol=1e-12)
+    # float32 inputs, as kernels hold them, compute in float64 all the same
+    f32 = [a.astype(np.float32) for a in (n_obj, t, nrm, sign)]
+    expected32 = encode_tangent_space(*f32)
+    np.testing.assert_allclose(_encode_in_a_kernel(*f32), expected32, rtol=1e-6, atol=1e-6)

@@ -351,7 +351,7 @@ def per_triangle_reference(mesh):
     signs = np.zeros((t_count, 3))
     for t in range(t_count):
         p0, p1, p2 = (positions[i].astype(np.float64) for i in mesh.triangles[t])
-        (u0, v0), (u1, v1), (u2, v2) = (np.asarray(mesh.corner_uvs[t, k], np.float32) for k in range(3))
+        (u0, v0), (u1, v1), (u2, v2) = (np.asarray(mesh.corner_uvs[t, k], np.float64) for k in range(3))
         ea, eb = p1 - p0, p2 - p0
         au, av, bu, bv = float(u1) - float(u0), float(v1) - float(v0), float(u2) - float(u0), float(v2) - float(v0)
         c = av * bu - au * bv
