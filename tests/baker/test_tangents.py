@@ -444,6 +444,43 @@ def test_welding_is_by_value_not_by_index():
     assert (ta == tb).all() and (sa == sb).all()
 
 
+def fan(count: int, seed: int = 0) -> Mesh:
+    """A cone of `count` triangles around one apex: a vertex with more corners than the weld compares pairwise.
+    Groups of apex corners share a UV (they weld), some use -0.0 where others use +0.0 (they must not weld)."""
+    rng = np.random.default_rng(seed)
+    angles = np.linspace(0.0, 2 * np.pi, count, endpoint=False)
+    positions = np.vstack([[0.0, 0.0, 0.5], np.stack([np.cos(angles), np.sin(angles), np.zeros(count)], 1)])
+    tris = np.array([[0, 1 + k, 1 + (k + 1) % count] for k in range(count)])
+    rim_uv = 0.5 + 0.4 * np.stack([np.cos(angles), np.sin(angles)], 1)
+    uvs = np.zeros((count, 3, 2))
+    uvs[:, 1] = rim_uv
+    uvs[:, 2] = np.roll(rim_uv, -1, axis=0)
+    apex = (np.arange(count) // 5 % 3).astype(float) * 0.5  # runs of five corners share an apex UV
+    uvs[:, 0, 0] = apex
+    uvs[:, 0, 1] = np.where(apex == 0.0, np.where(rng.random(count) < 0.5, -0.0, 0.0), 0.5)
+    return make_mesh(positions, tris, uvs)
+
+
+def test_high_valence_vertex_matches_the_slow_reference():
+    mesh = fan(90)
+    assert np.signbit(mesh.corner_uvs[:, 0, 1]).any()
+    tangents, signs = mikktspace(mesh)
+    ref_t, ref_s = mikktspace_reference(mesh)
+    np.testing.assert_array_equal(tangents, ref_t)
+    np.testing.assert_array_equal(signs, ref_s)
+
+
+def test_non_finite_input_is_a_mesh_error():
+    mesh = grid(n=2)
+    mesh.corner_uvs[0, 0, 0] = np.nan
+    with pytest.raises(MeshError):
+        mikktspace(mesh)
+    mesh = grid(n=2)
+    mesh.positions[0, 0] = np.inf
+    with pytest.raises(MeshError):
+        compute_tangents(mesh, "per-triangle")
+
+
 # -- against the slow reference -------------------------------------------------------------------------------
 
 
