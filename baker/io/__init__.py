@@ -1,0 +1,68 @@
+"""Mesh input: `load_mesh(path)` reads OBJ, glTF 2.0 (.gltf, .glb), and through trimesh PLY, STL, OFF.
+
+Each format has its own module, imported only when a file of that format is read: `obj` and `gltf`
+need numpy alone (no trimesh, numba or Pillow), `other` imports trimesh, `images` imports Pillow
+only when a texture is decoded. Every bad input raises `baker.errors.MeshError` with a message that
+names the file and the problem.
+
+Every reader returns a `baker.mesh.Mesh` with:
+- positions (V, 3) float64, triangles (T, 3) int32; degenerate triangles (repeated indices or zero
+  area) dropped and counted in stats["degenerate_dropped"];
+- corner_normals (T, 3, 3) float32 unit: the file's normals where present (zero or invalid ones
+  replaced, stats["normals_replaced"]), else `baker.mesh.smooth_normals`;
+- corner_uvs (T, 3, 2) float64 with v = 0 at the bottom (glTF's v is flipped on load), or None;
+  zero-area UV triangles are kept and counted in stats["zero_uv_area"];
+- corner_colors (T, 3, 4) float32 or None; face_ids (the source polygon), mesh_ids into mesh_names,
+  material_ids into materials (textures as lazy `baker.io.images.Texture` handles);
+- stats: format, vertices, triangles, polygons, degenerate_dropped, zero_uv_area, uv_missing,
+  ngons_triangulated, normals ("file" / "computed" / "mixed"), normals_replaced, warnings (a list
+  of sentences), and counters of refused paths or skipped parts where they occur.
+"""
+from __future__ import annotations
+
+import importlib
+import os
+from pathlib import Path
+
+from baker.errors import MeshError
+
+# extension -> (module, function)
+READERS = {
+    ".obj": ("baker.io.obj", "load_obj"),
+    ".gltf": ("baker.io.gltf", "load_gltf"),
+    ".glb": ("baker.io.gltf", "load_gltf"),
+    ".ply": ("baker.io.other", "load_other"),
+    ".stl": ("baker.io.other", "load_other"),
+    ".off": ("baker.io.other", "load_other"),
+}
+
+__all__ = ["load_mesh", "READERS"]
+
+
+def _label(path, role: str) -> str:
+    return f"{path}" if role in ("", "mesh") else f"{role} {path}"
+
+
+def load_mesh(path: str | os.PathLike, *, require_uvs: bool = False, role: str = "mesh"):
+    """Read a mesh file into a `baker.mesh.Mesh`, dispatching on the file's extension.
+
+    require_uvs: refuse a mesh without UV coordinates (the low-poly mesh of a bake needs them).
+    role: what the file is for ("low-poly mesh", "high-poly mesh", "cage"), used in error messages.
+    """
+    p = Path(path)
+    label = _label(path, role)
+    ext = p.suffix.lower()
+    if ext not in READERS:
+        known = ", ".join(sorted(READERS))
+        what = f"extension {ext!r}" if ext else "no extension"
+        raise MeshError(f"{label}: unknown mesh format ({what}); meshbake reads {known}")
+    try:
+        if not p.exists():
+            raise MeshError(f"{label}: file not found")
+        if not p.is_file():
+            raise MeshError(f"{label}: not a regular file")
+    except OSError as exc:
+        raise MeshError(f"{label}: cannot access file: {exc.strerror or exc}") from None
+    module, func = READERS[ext]
+    reader = getattr(importlib.import_module(module), func)
+    return reader(p, label, require_uvs=require_uvs)

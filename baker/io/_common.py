@@ -1,0 +1,204 @@
+"""What every reader shares: the final validation that turns parsed arrays into a `Mesh`.
+
+Readers hand over positions, triangles (indices into positions) and per-corner attributes; missing
+corner normals are NaN. `finish` refuses non-finite coordinates, drops degenerate triangles,
+counts zero-area UV triangles, fills normals and builds the Mesh with its stats.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from baker.errors import MeshError
+from baker.mesh import Material, Mesh, smooth_normals
+
+# A triangle whose doubled area is below this fraction of its longest edge squared has zero area
+# up to float64 rounding (it catches exactly collinear corners, not merely thin triangles).
+ZERO_AREA_REL = 1e-12
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (N, 3) arrays; several times faster than np.cross on big arrays."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape), np.result_type(a, b))
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
+def rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.einsum("ij,ij->i", a, b)
+
+
+def weld(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Merge exactly equal positions. Returns (unique positions in first-use order, old -> new index)."""
+    n = len(positions)
+    if n == 0:
+        return positions.reshape(0, 3), np.zeros(0, np.int64)
+    q = np.ascontiguousarray(positions, dtype=np.float64) + 0.0  # -0.0 becomes 0.0
+    order = np.lexsort((q[:, 2], q[:, 1], q[:, 0]))
+    s = q[order]
+    new_group = np.empty(n, bool)
+    new_group[0] = True
+    np.any(s[1:] != s[:-1], axis=1, out=new_group[1:])
+    group_sorted = np.cumsum(new_group) - 1
+    group = np.empty(n, np.int64)
+    group[order] = group_sorted
+    # renumber groups by their first occurrence so output order follows the input
+    first = np.full(group_sorted[-1] + 1, n, np.int64)
+    np.minimum.at(first, group, np.arange(n))
+    rank = np.empty_like(first)
+    rank[np.argsort(first, kind="stable")] = np.arange(len(first))
+    return q[np.sort(first)], rank[group]
+
+
+def finish(
+    label: str,
+    *,
+    positions: np.ndarray,
+    triangles: np.ndarray,
+    corner_uvs: np.ndarray | None = None,
+    corner_normals: np.ndarray | None = None,
+    corner_colors: np.ndarray | None = None,
+    face_ids: np.ndarray | None = None,
+    mesh_ids: np.ndarray | None = None,
+    material_ids: np.ndarray | None = None,
+    mesh_names: list[str] | None = None,
+    materials: list[Material] | None = None,
+    source: str = "",
+    stats: dict | None = None,
+    require_uvs: bool = False,
+    uv_missing: int = 0,
+) -> Mesh:
+    """Validate, clean and assemble. `uv_missing` counts triangles that had no UVs in a mesh that has some."""
+    stats = dict(stats or {})
+    warnings_ = stats.setdefault("warnings", [])
+    positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    triangles = np.asarray(triangles).reshape(-1, 3)
+
+    bad = ~np.isfinite(positions).all(axis=1)
+    if bad.any():
+        k = int(bad.sum())
+        raise MeshError(
+            f"{label}: {k:,} of {len(positions):,} vertices have NaN or infinite coordinates"
+        )
+    if len(triangles) == 0:
+        raise MeshError(f"{label}: the file has no triangles (no faces to bake)")
+    if len(positions) >= 2**31:
+        raise MeshError(f"{label}: {len(positions):,} vertices is more than the 2**31 the baker indexes")
+    if triangles.min() < 0 or triangles.max() >= len(positions):  # readers check; this is a backstop
+        raise MeshError(f"{label}: a triangle refers to a vertex that does not exist")
+
+    # degenerate triangles: repeated indices, or zero area
+    t0, t1, t2 = triangles[:, 0], triangles[:, 1], triangles[:, 2]
+    repeated = (t0 == t1) | (t1 == t2) | (t0 == t2)
+    P = np.take(positions, triangles, axis=0)  # np.take gathers rows ~3x faster than fancy indexing
+    e1 = P[:, 1] - P[:, 0]
+    e2 = P[:, 2] - P[:, 0]
+    e3 = e2 - e1
+    del P
+    n = cross(e1, e2)
+    longest = np.maximum(np.maximum(rowdot(e1, e1), rowdot(e2, e2)), rowdot(e3, e3))
+    del e1, e2, e3
+    zero = rowdot(n, n) <= (ZERO_AREA_REL * longest) ** 2
+    drop = repeated | zero
+    dropped = int(drop.sum())
+    stats["degenerate_dropped"] = dropped
+    if dropped:
+        warnings_.append(f"{dropped:,} degenerate triangles (zero area or repeated vertices) dropped")
+        if dropped == len(triangles):
+            raise MeshError(f"{label}: all {dropped:,} triangles are degenerate (zero area); nothing to bake")
+        keep = ~drop
+        triangles = triangles[keep]
+        n = n[keep]
+        corner_uvs = None if corner_uvs is None else corner_uvs[keep]
+        corner_normals = None if corner_normals is None else corner_normals[keep]
+        corner_colors = None if corner_colors is None else corner_colors[keep]
+        face_ids = None if face_ids is None else face_ids[keep]
+        mesh_ids = None if mesh_ids is None else mesh_ids[keep]
+        material_ids = None if material_ids is None else material_ids[keep]
+    T = len(triangles)
+
+    # UVs
+    if corner_uvs is None:
+        if require_uvs:
+            raise MeshError(
+                f"{label}: the file has no UV coordinates (vt in OBJ, TEXCOORD_0 in glTF); "
+                "the low-poly mesh needs UVs to bake into. Unwrap it and export again."
+            )
+        stats["zero_uv_area"] = 0
+    else:
+        corner_uvs = np.asarray(corner_uvs, dtype=np.float64).reshape(T, 3, 2)
+        bad = ~np.isfinite(corner_uvs).all(axis=(1, 2))
+        if bad.any():
+            raise MeshError(f"{label}: {int(bad.sum()):,} triangles have NaN or infinite UV coordinates")
+        if uv_missing and require_uvs:
+            raise MeshError(
+                f"{label}: {uv_missing:,} faces have no UV coordinates; the low-poly mesh needs UVs on "
+                "every face to bake into"
+            )
+        a = corner_uvs[:, 1] - corner_uvs[:, 0]
+        b = corner_uvs[:, 2] - corner_uvs[:, 0]
+        c = b - a
+        area2 = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+        longest_uv = np.maximum(np.maximum((a * a).sum(1), (b * b).sum(1)), (c * c).sum(1))
+        stats["zero_uv_area"] = int((np.abs(area2) <= ZERO_AREA_REL * longest_uv).sum())
+    if uv_missing:
+        warnings_.append(f"{uv_missing:,} faces have no UVs; their UVs were set to (0, 0)")
+    stats["uv_missing"] = int(uv_missing)
+
+    # normals: the file's where usable, else smooth; a smooth normal that cancels out falls back to the face's
+    replaced = 0
+    if corner_normals is not None:
+        cn = np.asarray(corner_normals, dtype=np.float32).reshape(T, 3, 3)
+        absent = np.isnan(cn).all(axis=2)  # readers mark corners without a normal with NaN
+        with np.errstate(over="ignore", invalid="ignore"):
+            length = np.sqrt(np.einsum("tci,tci->tc", cn, cn, dtype=np.float64))
+        usable = np.isfinite(length) & (length > 1e-30)
+        cn = (cn / np.where(usable, length, 1.0)[..., None]).astype(np.float32)
+        if not usable.all():
+            smooth = _smooth(positions, triangles, n)
+            cn[~usable] = smooth[~usable]
+        replaced = int((~absent & ~usable).sum())
+        stats["normals"] = "file" if usable.all() else ("computed" if absent.all() else "mixed")
+        normals = cn
+    else:
+        normals = _smooth(positions, triangles, n)
+        stats["normals"] = "computed"
+    stats["normals_replaced"] = replaced
+    if replaced:
+        warnings_.append(f"{replaced:,} zero or invalid normals in the file replaced by smooth normals")
+
+    if corner_colors is not None:
+        corner_colors = np.asarray(corner_colors, dtype=np.float32).reshape(T, 3, 4)
+        if not np.isfinite(corner_colors).all():
+            raise MeshError(f"{label}: vertex colors contain NaN or infinite values")
+
+    stats["vertices"] = len(positions)
+    stats["triangles"] = T
+    return Mesh(
+        positions=positions,
+        triangles=triangles.astype(np.int32),
+        corner_normals=normals,
+        corner_uvs=corner_uvs,
+        corner_colors=corner_colors,
+        face_ids=None if face_ids is None else np.asarray(face_ids, np.int32),
+        mesh_ids=None if mesh_ids is None else np.asarray(mesh_ids, np.int32),
+        material_ids=None if material_ids is None else np.asarray(material_ids, np.int32),
+        mesh_names=list(mesh_names) if mesh_names else ["mesh"],
+        materials=list(materials) if materials else [Material()],
+        source=source,
+        stats=stats,
+    )
+
+
+def _smooth(positions: np.ndarray, triangles: np.ndarray, face_n: np.ndarray) -> np.ndarray:
+    """baker.mesh.smooth_normals (float32), with the face normal where the smooth one cancels to zero."""
+    sm = smooth_normals(positions, triangles)
+    zero = np.einsum("tci,tci->tc", sm, sm) < 0.25
+    if zero.any():
+        t = np.flatnonzero(zero.any(axis=1))
+        fn = face_n[t] / np.sqrt(rowdot(face_n[t], face_n[t]))[:, None]
+        sub = sm[t]
+        sub[zero[t]] = np.broadcast_to(fn[:, None, :], sub.shape)[zero[t]]
+        sm[t] = sub
+    return sm
