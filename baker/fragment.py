@@ -248,3 +248,27 @@ def _write(xy, gw, y0, y1, sub, width, starts, texel, area, triangle, bary):
                     bary[k, 0] = 0.0
                     bary[k, 1] = 0.0
                 k += 1
+
+
+def debug_image(corner_uvs: np.ndarray, width: int, height: int, max_side: int = 4096) -> np.ndarray:
+    """The seed's debug buffer: every fragment in its own colour, drawn k times larger than the map.
+
+    A fragment is one (triangle, texel) piece, so its boundaries are the triangle's edges and the texel grid: the
+    picture shows both lining up. Each display pixel blends the colours of the fragments inside it by area.
+    Returns (H·k, W·k, 3) float32, k = max(1, min(8, max_side // max(W, H))).
+    """
+    k = max(1, min(8, max_side // max(width, height)))
+    fine = fragment(corner_uvs, width * k, height * k)
+    keep = fine.texel >= 0
+    pixel = fine.texel[keep]
+    fine_w = width * k
+    parent = (pixel // fine_w // k) * width + (pixel % fine_w) // k
+    key = fine.triangle[keep].astype(np.uint64) * np.uint64(2654435761) + parent.astype(np.uint64)
+    key = (key ^ (key >> np.uint64(13))) * np.uint64(0x5BD1E995)
+    rgb = np.stack([((key >> np.uint64(s)) & np.uint64(255)).astype(np.float32) / 255.0 for s in (8, 16, 24)], 1)
+    rgb = 0.25 + 0.75 * rgb  # no fragment is drawn as black, the background
+    area = fine.area[keep].astype(np.float64)
+    out = np.zeros((height * k * fine_w, 3), np.float32)
+    for c in range(3):
+        out[:, c] = np.bincount(pixel, area * rgb[:, c], minlength=len(out))
+    return np.clip(out, 0, 1).reshape(height * k, fine_w, 3)

@@ -132,7 +132,11 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
     ctx = SampleContext(settings, grid, low, high, low_corners, low_normals, high_normals, tangents, signs,
                         front, back)
     buffer, coverage = new_buffer(width * height, len(aux))
-    rays = hits = fragments_total = 0
+    high_corners = None
+    if settings.fallback == "nearest":
+        high_corners = np.ascontiguousarray(high.corner_positions(), np.float64)
+    tally = RayTally(front, back, cage_corners is not None)
+    fragments_total = 0
     bands = _bands(low.corner_uvs, width, height, sub)
     with prof.stage("GenerateNormalMap"):
         for band_index, (r0, r1) in enumerate(bands):
@@ -144,9 +148,10 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
                 check_cancel()
                 part = _slice(frags, start, start + CHUNK)
                 with prof.stage("RayCastVoxelGrid", len(part)):
-                    hit_tri, hit_bary, hit_dist = cast_samples(grid, settings.rays, part, low_corners,
-                                                               low_normals, cage_corners, front, back,
-                                                               settings.ignore_backfaces)
+                    hit_tri, hit_bary, hit_dist, hit_kind = cast_samples(
+                        grid, settings.rays, part, low_corners, low_normals, cage_corners, front, back,
+                        settings.ignore_backfaces, high_corners)
+                tally.add(part.texel >= 0, hit_kind, hit_dist)
                 with prof.stage("ShadeNormals", len(part)):
                     shade_normals(hit_tri, hit_bary, part, high_normals, low_normals, tangents, signs,
                                   settings.space, settings.bitangent == "per-vertex", settings.green_up,
@@ -156,8 +161,6 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
                     with prof.stage("Sample:" + spec.name, len(part)):
                         c = 4 + 3 * k
                         spec.sampler(ctx, part, hits_part, values[start:start + CHUNK, c:c + 3])
-                rays += int(np.count_nonzero(part.texel >= 0))
-                hits += int(np.count_nonzero(hit_tri >= 0))
                 done = (band_index + (start + len(part)) / max(len(frags), 1)) / len(bands)
                 report_progress("raycast", 0.05 + 0.8 * done)
             with prof.stage("Accumulate", len(frags)):
@@ -184,6 +187,11 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
             images[spec.name] = _fill(image, covered, settings)
     if "normal" not in settings.maps:
         del images["normal"]
+    if "fragments" in settings.maps:
+        from .fragment import debug_image
+
+        with prof.stage("FragmentDebugImage", 1):
+            images["fragments"] = debug_image(low.corner_uvs, width, height)
     if "miss" in settings.maps:
         images["miss"] = ((coverage > 0) & (buffer[:, 3] <= 0)).reshape(height, width, 1).astype(np.float32)
     report_progress("encode", 0.95)
@@ -201,7 +209,7 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
         "grid": grid.stats(),
         "fragments": fragments_total,
         "bands": len(bands),
-        "rays": {"cast": rays, "hits": hits, "misses": rays - hits},
+        "rays": tally.report(),
         "maps": report_maps,
         "coverage": {"texels_covered": int(covered.sum()),
                      "texels_missed": int(((coverage > 0) & (buffer[:, 3] <= 0)).sum())},
@@ -210,6 +218,52 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
         "total_s": round(prof.measured(), 6),
     }
     return BakeResult(images, report)
+
+
+class RayTally:
+    """Where the rays hit: counts of front, back, missed and fallback samples, and a histogram of distances."""
+
+    BINS = 24
+
+    def __init__(self, front: float, back: float, cage: bool):
+        self.front, self.back, self.cage = front, back, cage
+        self.cast = self.front_hits = self.back_hits = self.fallback = 0
+        self.histogram = np.zeros(self.BINS, np.int64)
+        self.largest = 0.0
+
+    def add(self, valid: np.ndarray, kind: np.ndarray, distance: np.ndarray) -> None:
+        self.cast += int(np.count_nonzero(valid))
+        ray_hit = kind == 1
+        d = distance[ray_hit]
+        self.front_hits += int(np.count_nonzero(d > 0))
+        self.back_hits += int(np.count_nonzero(d <= 0))
+        self.fallback += int(np.count_nonzero(kind == 2))
+        if len(d):
+            self.largest = max(self.largest, float(np.abs(d).max()))
+            span = self.front + self.back
+            index = np.clip(((d + self.back) * (self.BINS / span)).astype(np.int64), 0, self.BINS - 1)
+            self.histogram += np.bincount(index, minlength=self.BINS)
+
+    def report(self) -> dict:
+        hits = self.front_hits + self.back_hits
+        misses = self.cast - hits - self.fallback
+        share = (lambda n: round(n / self.cast, 6)) if self.cast else (lambda n: 0.0)
+        edges = np.linspace(-self.back, self.front, self.BINS + 1)
+        return {"cast": self.cast, "hits": hits, "misses": misses, "fallback": self.fallback,
+                "fractions": {"front": share(self.front_hits), "back": share(self.back_hits),
+                              "missed": share(misses), "fallback": share(self.fallback)},
+                "largest_distance": self.largest,
+                "distance_histogram": {"edges": [round(float(e), 6) for e in edges],
+                                       "counts": [int(c) for c in self.histogram]},
+                "hint": self._hint(misses)}
+
+    def _hint(self, misses: int) -> str:
+        if self.cast and misses / self.cast > 0.01:
+            return "over 1% of rays missed: raise front/back, or use a cage"
+        edge = self.histogram[0] + self.histogram[-1]
+        if self.cast and edge > 0.05 * max(self.front_hits + self.back_hits, 1):
+            return "many hits lie at the ends of the ray range: it may be too short"
+        return ""
 
 
 def _slice(frags, a: int, b: int):

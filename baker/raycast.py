@@ -280,6 +280,102 @@ def cast_lines(grid, points, normals, front: float, back: float, rule: str = "ou
 
 
 @njit(cache=True, inline="always")
+def _closest_on_triangle(tri, px, py, pz):
+    """Squared distance from p to a triangle (3, 3), and the barycentrics (b1, b2) of the closest point.
+
+    Voronoi regions of the vertices, then the edges, then the face, after Ericson's Real-Time Collision Detection.
+    """
+    ax, ay, az = tri[0, 0], tri[0, 1], tri[0, 2]
+    abx, aby, abz = tri[1, 0] - ax, tri[1, 1] - ay, tri[1, 2] - az
+    acx, acy, acz = tri[2, 0] - ax, tri[2, 1] - ay, tri[2, 2] - az
+    apx, apy, apz = px - ax, py - ay, pz - az
+    d1 = abx * apx + aby * apy + abz * apz
+    d2 = acx * apx + acy * apy + acz * apz
+    bpx, bpy, bpz = px - tri[1, 0], py - tri[1, 1], pz - tri[1, 2]
+    d3 = abx * bpx + aby * bpy + abz * bpz
+    d4 = acx * bpx + acy * bpy + acz * bpz
+    cpx, cpy, cpz = px - tri[2, 0], py - tri[2, 1], pz - tri[2, 2]
+    d5 = abx * cpx + aby * cpy + abz * cpz
+    d6 = acx * cpx + acy * cpy + acz * cpz
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    if d1 <= 0.0 and d2 <= 0.0:
+        b1, b2 = 0.0, 0.0
+    elif d3 >= 0.0 and d4 <= d3:
+        b1, b2 = 1.0, 0.0
+    elif d6 >= 0.0 and d5 <= d6:
+        b1, b2 = 0.0, 1.0
+    elif vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        b1, b2 = d1 / (d1 - d3), 0.0
+    elif vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        b1, b2 = 0.0, d2 / (d2 - d6)
+    elif va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        b1, b2 = 1.0 - w, w
+    else:
+        denom = va + vb + vc
+        b1, b2 = vb / denom, vc / denom
+    qx = ax + b1 * abx + b2 * acx - px
+    qy = ay + b1 * aby + b2 * acy - py
+    qz = az + b1 * abz + b2 * acz - pz
+    return qx * qx + qy * qy + qz * qz, b1, b2
+
+
+@njit(cache=True, inline="always")
+def _closest_in_voxel(offsets, tri_index, corners, dims, x, y, z, px, py, pz, best, best_tri, best_b1, best_b2):
+    v = (x * dims[1] + y) * dims[2] + z
+    for k in range(offsets[v], offsets[v + 1]):
+        t = tri_index[k]
+        d2, b1, b2 = _closest_on_triangle(corners[t], px, py, pz)
+        if d2 < best:
+            best, best_tri, best_b1, best_b2 = d2, t, b1, b2
+    return best, best_tri, best_b1, best_b2
+
+
+@njit(cache=True, error_model="numpy")
+def closest_point(grid, corners, px, py, pz, max_dist):
+    """Nearest surface point within max_dist of p, searched in growing shells of voxels.
+
+    Returns (distance, triangle or -1, b1, b2). A shell r voxels out is at least (r − 1)·cell from the clamped
+    point, and clamping onto the grid box only brings points closer, so the search stops once that bound passes
+    the best distance.
+    """
+    origin, cell, dims, offsets, tri_index, records = grid
+    if not (px == px and py == py and pz == pz):
+        return math.inf, _MISS, 0.0, 0.0
+    c = [0, 0, 0]
+    p = (px, py, pz)
+    for k in range(3):
+        q = min(max(p[k], origin[k]), origin[k] + dims[k] * cell)
+        c[k] = min(max(int(math.floor((q - origin[k]) / cell)), 0), dims[k] - 1)
+    best = max_dist * max_dist
+    best_tri = _MISS
+    b1 = 0.0
+    b2 = 0.0
+    for r in range(max(dims[0], dims[1], dims[2]) + 1):
+        if r > 0 and ((r - 1) * cell) ** 2 > best:
+            break
+        for dx in range(-r, r + 1):
+            x = c[0] + dx
+            if x < 0 or x >= dims[0]:
+                continue
+            for dy in range(-r, r + 1):
+                y = c[1] + dy
+                if y < 0 or y >= dims[1]:
+                    continue
+                face = abs(dx) == r or abs(dy) == r
+                step = 1 if face else 2 * r
+                for dz in range(-r, r + 1, max(step, 1)):
+                    z = c[2] + dz
+                    if z < 0 or z >= dims[2]:
+                        continue
+                    best, best_tri, b1, b2 = _closest_in_voxel(offsets, tri_index, corners, dims, x, y, z,
+                                                               px, py, pz, best, best_tri, b1, b2)
+    return math.sqrt(best), best_tri, b1, b2
+
+
+@njit(cache=True, inline="always")
 def _interpolate(a, b0, b1, b2):
     """Barycentric blend of the three rows of a (3, 3) corner array."""
     return (b0 * a[0, 0] + b1 * a[1, 0] + b2 * a[2, 0],
@@ -289,9 +385,11 @@ def _interpolate(a, b0, b1, b2):
 
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
 def _cast_samples(grid, rule, triangle, bary, texel, low_pos, low_nrm, cage_pos, use_cage, front, back, skip_back,
-                  hit_tri, hit_bary, hit_dist):
+                  fallback, high_corners, hit_tri, hit_bary, hit_dist, hit_kind):
+    reach = 2.0 * grid[1] * (grid[2][0] + grid[2][1] + grid[2][2])  # farther than any two points of the grid
     for f in prange(triangle.shape[0]):
         hit_tri[f] = _MISS
+        hit_kind[f] = 0
         if texel[f] < 0:
             continue
         t = triangle[f]
@@ -318,8 +416,19 @@ def _cast_samples(grid, rule, triangle, bary, texel, low_pos, low_nrm, cage_pos,
             length = math.sqrt(nx * nx + ny * ny + nz * nz)
             if not (length > 0.0):
                 continue
-            s, tri, h1, h2 = cast_line(grid, rule, px, py, pz, nx / length, ny / length, nz / length, front, back,
-                                       skip_back)
+            nx /= length
+            ny /= length
+            nz /= length
+            s, tri, h1, h2 = cast_line(grid, rule, px, py, pz, nx, ny, nz, front, back, skip_back)
+            if tri < 0 and fallback:
+                _, tri, h1, h2 = closest_point(grid, high_corners, px, py, pz, reach)
+                if tri >= 0:
+                    c = high_corners[tri]
+                    qx, qy, qz = _interpolate(c, 1.0 - h1 - h2, h1, h2)
+                    s = (qx - px) * nx + (qy - py) * ny + (qz - pz) * nz
+                    hit_kind[f] = 2
+        if tri >= 0 and hit_kind[f] == 0:
+            hit_kind[f] = 1
         hit_tri[f] = tri
         hit_bary[f, 0] = h1
         hit_bary[f, 1] = h2
@@ -327,19 +436,24 @@ def _cast_samples(grid, rule, triangle, bary, texel, low_pos, low_nrm, cage_pos,
 
 
 def cast_samples(grid, rule: str, frags, low_corners, low_normals, cage_corners=None, front: float = 0.0,
-                 back: float = 0.0, ignore_backfaces: bool = False):
-    """Cast one ray per fragment from the low surface. Returns (triangle or -1, barycentrics, signed distance).
+                 back: float = 0.0, ignore_backfaces: bool = False, high_corners=None):
+    """Cast one ray per fragment from the low surface.
 
+    Returns (triangle or -1, barycentrics, signed distance, kind: 0 miss, 1 ray hit, 2 fallback).
     Without a cage the ray runs along the interpolated, normalised low normal, by rule. With a cage it runs from
-    the interpolated cage point through the low point and on by `back`; the first hit wins.
+    the interpolated cage point through the low point and on by `back`; the first hit wins. Given high_corners,
+    a ray that finds nothing takes the nearest surface point instead (the `fallback: nearest` setting).
     """
     n = len(frags.texel)
     hit_tri = np.empty(n, np.int32)
     hit_bary = np.zeros((n, 2), np.float32)
     hit_dist = np.zeros(n, np.float32)
+    hit_kind = np.empty(n, np.int8)
     use_cage = cage_corners is not None
     cage = cage_corners if use_cage else low_corners
+    fallback = high_corners is not None
+    corners = high_corners if fallback else np.zeros((1, 3, 3))
     _cast_samples(grid_tuple(grid), RULES[rule], frags.triangle, frags.bary, frags.texel, low_corners,
-                  low_normals, cage, use_cage, float(front), float(back), bool(ignore_backfaces), hit_tri,
-                  hit_bary, hit_dist)
-    return hit_tri, hit_bary, hit_dist
+                  low_normals, cage, use_cage, float(front), float(back), bool(ignore_backfaces), fallback,
+                  corners, hit_tri, hit_bary, hit_dist, hit_kind)
+    return hit_tri, hit_bary, hit_dist, hit_kind

@@ -127,3 +127,23 @@ def texel_areas(tri_xy) -> dict[tuple[int, int], Fraction]:
             if area > 0:
                 out[(x, y)] = area
     return out
+
+
+def closest_point_on_triangles(p, corners):
+    """Distance from p to the nearest of many triangles: the plane projection when it falls inside, else the
+    nearest point of the three edges. Returns (distance, triangle)."""
+    v0, v1, v2 = corners[:, 0], corners[:, 1], corners[:, 2]
+    n = np.cross(v1 - v0, v2 - v0)
+    n_len = np.linalg.norm(n, axis=1, keepdims=True)
+    nu = n / np.maximum(n_len, 1e-300)
+    q = p - ((p - v0) * nu).sum(1, keepdims=True) * nu
+    inside = np.ones(len(corners), bool)
+    for a, b in ((v0, v1), (v1, v2), (v2, v0)):
+        inside &= (np.cross(b - a, q - a) * n).sum(1) >= 0
+    best = np.where(inside, np.linalg.norm(p - q, axis=1), np.inf)
+    for a, b in ((v0, v1), (v1, v2), (v2, v0)):
+        ab = b - a
+        t = np.clip(((p - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-300), 0, 1)
+        best = np.minimum(best, np.linalg.norm(p - (a + t[:, None] * ab), axis=1))
+    i = int(np.argmin(best))
+    return float(best[i]), i
