@@ -3,10 +3,10 @@
 Spawned (never forked) by the supervisor in pool.py. It talks to the job store directly; a heartbeat thread renews
 the job's lease and watches the cancel flag (numba kernels release the GIL, so the thread runs during a bake).
 
-Test-only hook: MESHBAKE_TEST_HOOK, read only here, makes each bake pause inside its first progress callback, so
-that tests can cancel or kill a bake that is surely running. "stall:S" pauses up to S seconds and gives up the
-pause when the bake is canceled; "hang:S" pauses S seconds and ignores cancels (as a stuck kernel would).
-Never set it in production.
+Test-only hook: MESHBAKE_TEST_HOOK, read only here, makes a job's first attempt pause inside the bake's first
+progress callback, so that tests can cancel or kill a bake that is surely running (a retry runs at full speed).
+"stall:S" pauses up to S seconds and gives up the pause when the bake is canceled; "hang:S" pauses S seconds and
+ignores cancels (as a stuck kernel would). Never set it in production.
 """
 from __future__ import annotations
 
@@ -160,12 +160,6 @@ def run_job(spec: WorkerSpec, store, storage, zip_limits, job, shutdown, hook, p
     last = {"stage": None, "fraction": -1.0, "at": 0.0, "hooked": False}
 
     def progress(stage: str, fraction: float) -> None:
-        if hook and not last["hooked"]:
-            last["hooked"] = True
-            mode, seconds = hook
-            end = time.monotonic() + seconds
-            while time.monotonic() < end and (mode == "hang" or not cancel()):
-                time.sleep(0.05)
         now = time.monotonic()
         if stage != last["stage"] or (fraction - last["fraction"] >= 0.01 and now - last["at"] >= 0.25):
             last.update(stage=stage, fraction=fraction, at=now)
@@ -173,6 +167,12 @@ def run_job(spec: WorkerSpec, store, storage, zip_limits, job, shutdown, hook, p
                 store.progress(job.id, spec.worker_id, stage, fraction)
             except Exception:
                 log.exception("progress of %s not recorded", job.id)
+        if hook and not last["hooked"] and job.attempts == 1:  # test-only: see the module's docstring
+            last["hooked"] = True
+            mode, seconds = hook
+            end = time.monotonic() + seconds
+            while time.monotonic() < end and (mode == "hang" or not cancel()):
+                time.sleep(0.05)
 
     try:
         settings = BakeSettings.model_validate(job.settings)

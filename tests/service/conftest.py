@@ -49,3 +49,13 @@ def store(db_url):
     s.create_schema()
     yield s
     engine.dispose()
+
+
+@pytest.fixture(scope="session")
+def spot_low(meshes) -> tuple[str, bytes]:
+    return "spot_low.obj", (meshes / "spot" / "spot_low.obj").read_bytes()
+
+
+@pytest.fixture(scope="session")
+def spot_high(meshes) -> tuple[str, bytes]:
+    return "spot_high.obj", (meshes / "spot" / "spot_high.obj").read_bytes()
