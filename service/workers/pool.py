@@ -41,7 +41,8 @@ class Slot:
     generation: int = 0
     worker_id: str = ""
     process: multiprocessing.process.BaseProcess | None = None
-    ready: object = None
+    ready: object = None  # receiving end of the worker's pipe
+    warm: bool = False
     respawn_at: float = 0.0
     backoff: float = 0.0
     workdir: Path | None = None
@@ -56,7 +57,6 @@ class WorkerPool:
     def __init__(self, config, store, metrics, *, work_root: Path):
         self.config, self.store, self.metrics = config, store, metrics
         self.ctx = multiprocessing.get_context("spawn")
-        self.shutdown = self.ctx.Event()
         self.instance = f"{socket.gethostname()}-{os.getpid()}-{secrets.token_hex(3)}"
         self.work_root = Path(work_root)
         self.slots = [Slot(i) for i in range(config.workers)]
@@ -75,7 +75,11 @@ class WorkerPool:
 
     def stop(self, timeout: float = 15.0) -> None:
         self._stopping.set()
-        self.shutdown.set()  # workers cancel their bake, give the job back to the queue, and exit
+        if self._thread is not None:
+            self._thread.join(5)
+        for slot in self.slots:  # SIGTERM: workers cancel their bake, give the job back to the queue, and exit
+            if slot.process is not None and slot.process.is_alive():
+                slot.process.terminate()
         deadline = time.monotonic() + timeout
         for slot in self.slots:
             if slot.process is not None:
@@ -88,8 +92,8 @@ class WorkerPool:
                 p.join(5)
             if p is not None:
                 self.store.lost_worker(slot.worker_id, "service stopped during the bake", self.config.max_attempts)
-        if self._thread is not None:
-            self._thread.join(5)
+            if slot.ready is not None:
+                slot.ready.close()
 
     # ------------------------------------------------------------------ state
     def counts(self) -> dict[str, int]:
@@ -98,14 +102,23 @@ class WorkerPool:
             p = slot.process
             if p is not None and p.is_alive():
                 alive += 1
-                if slot.ready is not None and slot.ready.is_set():
-                    warm += 1
+                warm += self._is_warm(slot)
         return {"configured": len(self.slots), "alive": alive, "warm": warm}
 
     def pids(self) -> list[int]:
         return [s.process.pid for s in self.slots if s.process is not None and s.process.is_alive()]
 
     # ------------------------------------------------------------------ internals
+    def _is_warm(self, slot: Slot) -> bool:
+        with self._lock:  # the API's readiness check and the monitor both ask
+            if not slot.warm and slot.ready is not None:
+                try:
+                    if slot.ready.poll():
+                        slot.warm = slot.ready.recv() == "warm"
+                except (EOFError, OSError):
+                    pass
+            return slot.warm
+
     def _spawn(self, slot: Slot) -> None:
         slot.generation += 1
         slot.worker_id = f"{self.instance}/w{slot.index}.{slot.generation}"
@@ -116,19 +129,24 @@ class WorkerPool:
             workdir=str(slot.workdir), threads=c.threads_per_worker(), lease_seconds=c.lease_seconds,
             poll_interval=c.poll_interval, parent_pid=os.getpid(), zip_max_total=c.max_unzipped_bytes,
             zip_max_ratio=c.max_zip_ratio, zip_max_members=c.max_zip_members, retention_seconds=c.retention_seconds)
-        slot.ready = self.ctx.Event()
-        slot.process = self.ctx.Process(target=worker_main, args=(spec, slot.ready, self.shutdown),
+        slot.ready, sender = self.ctx.Pipe(duplex=False)
+        slot.warm = False
+        slot.process = self.ctx.Process(target=worker_main, args=(spec, sender),
                                         name=f"meshbake-worker-{slot.index}", daemon=True)
         slot.process.start()
+        sender.close()  # the worker holds the only sending end
         slot.started = time.monotonic()
         log.info("started worker %s (pid %d, %d threads)", slot.worker_id, slot.process.pid, spec.threads)
 
     def _reap(self, slot: Slot) -> None:
         p = slot.process
-        warm = slot.ready is not None and slot.ready.is_set()
+        warm = self._is_warm(slot)
         reason = describe_exit(p.exitcode, warm)
         p.join(0)
         slot.process = None
+        with self._lock:
+            slot.ready.close()
+            slot.ready, slot.warm = None, False
         if slot.workdir is not None:
             shutil.rmtree(slot.workdir, ignore_errors=True)
         for job_id, status in self.store.lost_worker(slot.worker_id, reason, self.config.max_attempts):

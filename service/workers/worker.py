@@ -105,8 +105,12 @@ class Heartbeat(threading.Thread):
         self.join(timeout=5)
 
 
-def worker_main(spec: WorkerSpec, ready, shutdown) -> None:
+def worker_main(spec: WorkerSpec, ready) -> None:
+    """`ready` is the sending end of a pipe: one message once warm. SIGTERM asks for a graceful stop: the bake
+    in hand is canceled and its job goes back to the queue."""
     _die_with_parent(spec.parent_pid)
+    shutdown = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: shutdown.set())
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group; the supervisor stops us
     logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {spec.worker_id} %(levelname)s %(message)s")
     try:
@@ -131,7 +135,8 @@ def worker_main(spec: WorkerSpec, ready, shutdown) -> None:
     storage = LocalStorage(spec.data)
     zip_limits = ZipLimits(spec.zip_max_total, spec.zip_max_ratio, spec.zip_max_members)
     hook = _test_hook()
-    ready.set()
+    ready.send("warm")
+    ready.close()
     while not shutdown.is_set():
         try:
             job = store.claim(spec.worker_id, spec.lease_seconds, pid=os.getpid())

@@ -45,3 +45,27 @@ def test_ten_jobs_survive_sigkill_of_the_service(tmp_path, spot_low, spot_high):
             assert all(j["attempts"] == 1 for j in done[1:])
     finally:
         second.stop()
+
+
+def test_graceful_stop_gives_the_running_job_back_without_spending_an_attempt(tmp_path, spot_low, spot_high):
+    data = tmp_path / "data"
+    first = Server(data, env={"MESHBAKE_TEST_HOOK": "stall:60"}).start()
+    try:
+        with first.client() as c:
+            job_id = submit(c, spot_low, spot_high, {**SETTINGS, "seed": 1}).json()["id"]
+            deadline = time.monotonic() + 120
+            while c.get(f"/v1/bakes/{job_id}").json()["progress"]["stage"] is None:
+                assert time.monotonic() < deadline
+                time.sleep(0.05)
+    finally:
+        first.stop()  # SIGTERM
+    assert first.proc.returncode in (0, -15)  # uvicorn re-raises SIGTERM once it has shut down
+    job = first.store().get(job_id)
+    assert (job.status, job.attempts) == ("queued", 0)
+    second = Server(data).start()
+    try:
+        with second.client() as c:
+            done = wait_status(c, job_id)
+            assert (done["status"], done["attempts"]) == ("succeeded", 1)
+    finally:
+        second.stop()
