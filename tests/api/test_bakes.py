@@ -91,6 +91,18 @@ def test_same_inputs_and_settings_hit_the_cache(client, spot_low, spot_high):
     assert wait_status(client, other["id"])["report"]["cache_hit"] is False
 
 
+def test_gltf_binary_inputs_bake(client):
+    from .conftest import SPOT
+
+    low = ("spot_low.glb", (SPOT / "spot_low.glb").read_bytes())
+    high = ("spot_high.glb", (SPOT / "spot_high.glb").read_bytes())
+    job = submit(client, low, high, {**SMALL, "seed": 91}).json()
+    assert (job["inputs"]["low"]["format"], job["inputs"]["high"]["triangles"]) == ("glb", 5856)
+    done = wait_status(client, job["id"])
+    assert done["status"] == "succeeded", done["error"]
+    assert client.get(f"/v1/bakes/{job['id']}/outputs/normal.png").content[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 def test_idempotency_key_returns_the_same_job_and_refuses_another_body(client, spot_low, spot_high):
     headers = {"Idempotency-Key": "build-4711-spot"}
     a = submit(client, spot_low, spot_high, {**SMALL, "seed": 21}, headers=headers)

@@ -1,5 +1,6 @@
 """A restart loses no job: ten jobs queued, the whole service killed with SIGKILL, started again: all ten succeed,
 each exactly once. The running job's lease expires and it is queued again."""
+import os
 import time
 
 import pytest
@@ -32,11 +33,14 @@ def test_ten_jobs_survive_sigkill_of_the_service(tmp_path, spot_low, spot_high):
     finally:
         first.stop()
 
-    second = Server(data, env=env).start()
+    second = Server(data, env=env, workers=2).start()  # started again with two workers, splitting the cores
     try:
         with second.client() as c:
             done = [wait_status(c, i, timeout=600) for i in ids]
             assert [j["status"] for j in done] == ["succeeded"] * 10
+            threads = max(1, len(os.sched_getaffinity(0)) // 2)
+            assert {j["report"]["threads"] for j in done} == {threads}  # numba threads each worker bakes with
+            assert c.get("/readyz").json()["workers"] == {"configured": 2, "alive": 2, "warm": 2}
             store = second.store()
             for job_id in ids:
                 succeeded = [e for e in store.events_after(job_id) if e.kind == "status" and e.status == "succeeded"]
