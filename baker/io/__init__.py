@@ -39,15 +39,20 @@ READERS = {
 __all__ = ["load_mesh", "READERS"]
 
 
+# how error messages name a file's role; other roles are used as given
+ROLE_NAMES = {"low": "low-poly mesh", "high": "high-poly mesh", "cage": "cage mesh", "mesh": "", "": ""}
+
+
 def _label(path, role: str) -> str:
-    return f"{path}" if role in ("", "mesh") else f"{role} {path}"
+    name = ROLE_NAMES.get(role, role)
+    return f"{name} {path}" if name else f"{path}"
 
 
 def load_mesh(path: str | os.PathLike, *, require_uvs: bool = False, role: str = "mesh"):
     """Read a mesh file into a `baker.mesh.Mesh`, dispatching on the file's extension.
 
     require_uvs: refuse a mesh without UV coordinates (the low-poly mesh of a bake needs them).
-    role: what the file is for ("low-poly mesh", "high-poly mesh", "cage"), used in error messages.
+    role: what the file is for ("low", "high", "cage" or any words), named in error messages.
     """
     p = Path(path)
     label = _label(path, role)

@@ -175,7 +175,7 @@ class _Reader:
         required = doc.get("extensionsRequired", [])
         if not isinstance(required, list):
             raise self.err("'extensionsRequired' is not a list")
-        unknown = [str(x) for x in required if x not in _HARMLESS_REQUIRED]
+        unknown = [str(x) for x in required if not isinstance(x, str) or x not in _HARMLESS_REQUIRED]
         if unknown:
             raise self.err(
                 f"the file requires glTF extensions meshbake does not read: {', '.join(unknown)} "
@@ -323,7 +323,7 @@ class _Reader:
         acc = self.item("accessors", i, what)
         aw = f"accessors[{i}] ({what})"
         ctype = acc.get("componentType")
-        if ctype not in _COMPONENTS or isinstance(ctype, bool):
+        if not _is_int(ctype) or ctype not in _COMPONENTS:
             raise self.err(f"{aw} has an invalid componentType {ctype!r}")
         dtype = _COMPONENTS[ctype]
         atype = acc.get("type")
@@ -408,9 +408,9 @@ class _Reader:
         if src is None:
             self.warn(f"textures[{t}] has no image source; ignored", "textures_missing")
             return None
+        image = self.item("images", src, f"textures[{t}]")
         if src in self._textures:
             return self._textures[src]
-        image = self.item("images", src, f"textures[{t}]")
         result = self._image(src, image)
         self._textures[src] = result
         return result
@@ -640,9 +640,10 @@ def load_gltf(path: Path, label: str, *, require_uvs: bool = False) -> Mesh:
                 used_default = True
             else:
                 r.item("materials", mat, what)
-            p = p @ world[:3, :3].T + world[:3, 3]
-            if nrm is not None:
-                nrm = nrm @ normal_m.T
+            with np.errstate(invalid="ignore", over="ignore"):  # non-finite input is refused below
+                p = p @ world[:3, :3].T + world[:3, 3]
+                if nrm is not None:
+                    nrm = nrm @ normal_m.T
                 have_n = True
             if uv is not None:
                 uv = uv.copy()

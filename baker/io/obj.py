@@ -562,8 +562,9 @@ def load_obj(path: Path, label: str, *, require_uvs: bool = False) -> Mesh:
         colors = np.ones((len(v_idx), 4))
         has = v_counts >= 6
         colors[has, :3] = v_rows[has, 3:6]
-        has_a = v_counts == 7
-        colors[has_a, 3] = v_rows[has_a, 6]
+        if v_rows.shape[1] >= 7:
+            has_a = v_counts == 7
+            colors[has_a, 3] = v_rows[has_a, 6]
         stats["vertex_colors"] = True
 
     vt_rows, vt_counts, vt_idx = _parse_floats(label, lines, _VT, "vt")
