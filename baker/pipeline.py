@@ -40,6 +40,9 @@ class OutputFile:
 class BakeResult:
     images: dict[str, np.ndarray]  # map name -> float32 (H, W, C), values as encoded, row 0 = top
     report: dict = field(default_factory=dict)  # JSON-able: stages, grid, rays, settings, versions
+    low: Mesh | None = None  # the low mesh and the tangent frame the bake used, for low_baked.glb
+    tangents: np.ndarray | None = None
+    signs: np.ndarray | None = None
 
 
 def _ray_distances(low: Mesh, settings: BakeSettings) -> tuple[float, float]:
@@ -217,6 +220,8 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
         "stages": prof.as_list(),
         "total_s": round(prof.measured(), 6),
     }
+    if settings.space == "tangent":
+        return BakeResult(images, report, low, tangents, signs)
     return BakeResult(images, report)
 
 
@@ -319,10 +324,41 @@ def write_outputs(result: BakeResult, outdir: str | Path, settings: BakeSettings
         write_image(path, image, fmt, colorspace)
         result.report.setdefault("encode_s", {})[name] = round(time.perf_counter() - t0, 6)
         files.append(OutputFile(name, fmt, path))
+    if result.tangents is not None and "normal" in result.images:
+        path = out / "low_baked.glb"
+        _write_atomic(path, _baked_glb(result, settings))
+        files.append(OutputFile("low_baked", "glb", path))
     report_path = out / "report.json"
     report_path.write_text(json.dumps(result.report, indent=2))
     files.append(OutputFile("report", "json", report_path))
     return files
+
+
+def _baked_glb(result: BakeResult, settings: BakeSettings) -> bytes:
+    """low_baked.glb: the maps glTF has a slot for, 8-bit, the normal map green up as glTF decodes it."""
+    from .encode import encode_png
+    from .export import baked_glb
+
+    normal = result.images["normal"]
+    if not settings.green_up:
+        normal = normal.copy()
+        normal[..., 1] = 1.0 - normal[..., 1]
+    textures = {"normal": encode_png(normal, 8, "linear")}
+    if "basecolor" in result.images:
+        textures["basecolor"] = encode_png(result.images["basecolor"], 8, "srgb")
+    if "ao" in result.images:
+        textures["occlusion"] = encode_png(np.repeat(result.images["ao"][..., :1], 3, axis=2), 8, "linear")
+    if "emissive" in result.images:
+        textures["emissive"] = encode_png(result.images["emissive"], 8, "srgb")
+    extras = {"tangents": settings.tangents, "bitangent": settings.bitangent,
+              "triangulation": result.report["tangents"]["triangulation"], "baker": result.report["baker"]}
+    return baked_glb(result.low, result.tangents, result.signs, textures, extras)
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
 
 
 def bake_files(low: str | Path, high: str | Path, outdir: str | Path, settings: BakeSettings, *,
