@@ -95,7 +95,7 @@ async def bake_events(
     async def stream():
         nonlocal after
         yield "retry: 2000\n\n"
-        quiet = 0.0
+        quiet, ended = 0.0, False
         while True:
             rows = await run_in_threadpool(jobs.events, svc, job_id, owner, after)
             for row in rows:
@@ -110,10 +110,16 @@ async def bake_events(
             if await request.is_disconnected():
                 return
             job = await run_in_threadpool(jobs.find, svc, job_id, owner)
-            if job is None or job.status in TERMINAL:  # deleted, or ended before Last-Event-ID
-                if job is None:
-                    yield f"event: deleted\ndata: {json.dumps({'id': job_id})}\n\n"
+            if job is None:
+                yield f"event: deleted\ndata: {json.dumps({'id': job_id})}\n\n"
                 return
+            if job.status in TERMINAL:
+                # Its last event was committed with the status: read once more, then stop (this also ends a
+                # stream resumed past the end with Last-Event-ID).
+                if ended:
+                    return
+                ended = True
+                continue
             quiet += SSE_POLL
             if quiet >= SSE_KEEPALIVE:
                 quiet = 0.0
