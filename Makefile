@@ -23,7 +23,7 @@ install: $(VENV)/.installed
 dev: $(VENV)/.dev-installed
 
 serve: install
-	$(BIN)/meshbake serve
+	$(BIN)/meshbake serve $(ARGS)
 
 test: dev
 	$(BIN)/python -m pytest
