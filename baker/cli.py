@@ -46,6 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     for name, info in BakeSettings.model_fields.items():
         _field_option(group, name, info)
     parser.add_argument("--threads", type=int, metavar="N", help="numba threads (default: every core)")
+    parser.add_argument("--memory-limit", metavar="BYTES", default="1.75G",
+                        help="refuse a bake whose estimated peak memory passes this (e.g. 1500M, 4G; default 1.75G)")
     parser.add_argument("--json", action="store_true", help="print the report as JSON instead of a table")
     parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
@@ -77,6 +79,18 @@ def _validation_message(error) -> str:
         where = ".".join(str(p) for p in e.get("loc", ())) or "settings"
         parts.append(f"--{where.replace('_', '-')}: {e.get('msg', 'invalid value')}")
     return "; ".join(parts)
+
+
+def parse_bytes(text: str) -> int | None:
+    """'1500M', '4G', '1.75G', '2000000' to bytes (binary units); None when it is not a size."""
+    units = {"": 1, "K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
+    text = str(text).strip().upper().removesuffix("IB").removesuffix("B")
+    unit = text[-1:] if text[-1:] in units else ""
+    try:
+        value = float(text[:-1] if unit else text)
+    except ValueError:
+        return None
+    return int(value * units[unit]) if value > 0 else None
 
 
 class _ProgressBar:
@@ -116,6 +130,9 @@ def run(args: argparse.Namespace) -> int:
         return fail(_validation_message(error))
     if args.threads is not None and not args.threads >= 1:
         return fail("--threads must be at least 1")
+    limit = parse_bytes(args.memory_limit)
+    if limit is None:
+        return fail(f"--memory-limit: {args.memory_limit!r} is not a size such as 1500M or 4G")
     try:
         from .pipeline import bake_files
 
@@ -125,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
             numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
         started = time.perf_counter()
         report, outputs = bake_files(args.low, args.high, args.output, settings, cage=args.cage,
-                                     progress=_ProgressBar(not args.quiet))
+                                     progress=_ProgressBar(not args.quiet), memory_limit=limit)
     except BakeError as error:
         return fail(error.detail)
     except KeyboardInterrupt:

@@ -16,7 +16,7 @@ from typing import Callable
 import numpy as np
 
 from . import __version__
-from .errors import Canceled, MeshError, SettingsError
+from .errors import Canceled, LimitError, MeshError, SettingsError
 from .mesh import Mesh
 from .settings import BakeSettings, default_distance
 
@@ -24,6 +24,7 @@ Progress = Callable[[str, float], None]  # (stage name, fraction of the whole ba
 CancelCheck = Callable[[], bool]  # returns True when the bake should stop; bake raises baker.errors.Canceled
 
 MAX_FRAGMENTS_PER_BAND = 1 << 22  # about 100 MB of fragment, hit and value arrays per band
+MAX_BUFFER_BYTES_PER_BAND = 256 << 20  # the band's accumulation buffer and coverage
 CHUNK = 1 << 20  # fragments per kernel call: the grain of progress reports and cancel checks
 FLAT_TANGENT = (0.5, 0.5, 1.0)  # empty texels of a tangent-space map, as Blender writes them
 EXTENSIONS = {"png8": "png", "png16": "png", "exr": "exr"}
@@ -79,19 +80,50 @@ def _frame(low: Mesh, settings: BakeSettings, prof) -> tuple[np.ndarray, np.ndar
     return np.ascontiguousarray(tangents, np.float32), np.ascontiguousarray(signs, np.float32)
 
 
-def _bands(corner_uvs: np.ndarray, width: int, height: int, sub: int) -> list[tuple[int, int]]:
-    """Row bands whose fragment counts stay under MAX_FRAGMENTS_PER_BAND (estimated from UV area)."""
+def _bands(corner_uvs: np.ndarray, width: int, height: int, sub: int, channels: int) -> list[tuple[int, int]]:
+    """Row bands that keep the fragment lists and the accumulation buffer of one band bounded.
+
+    Fragments are estimated from the UV area in texels (plus a fifth for chart edges), spread evenly over rows.
+    """
     from .fragment import uv_area_texels
 
     estimate = float(np.nansum(uv_area_texels(corner_uvs, width, height))) * sub * sub * 1.2 + 1
-    n = max(1, math.ceil(estimate / MAX_FRAGMENTS_PER_BAND))
+    by_fragments = math.ceil(estimate / MAX_FRAGMENTS_PER_BAND)
+    by_buffer = math.ceil(width * height * (channels + 1) * 4 / MAX_BUFFER_BYTES_PER_BAND)
+    n = max(1, by_fragments, by_buffer)
     rows = math.ceil(height / n)
     return [(r, min(r + rows, height)) for r in range(0, height, rows)]
 
 
+DEFAULT_MEMORY_LIMIT = int(1.75 * 2**30)  # fits a 2 GiB container with room for the interpreter
+
+
+def estimate_memory(low: Mesh, high: Mesh, settings: BakeSettings) -> int:
+    """Peak bytes a bake will need, from its sizes alone: meshes, grid, output images, one band, encoding."""
+    from .voxelize import resolution_for
+
+    t, w, h = high.triangle_count, *settings.size
+    lo, hi = high.bounds()
+    extent = np.maximum(hi - lo, 1e-12)
+    n = settings.grid or resolution_for(t)
+    voxels = min(float(np.prod(np.ceil(extent / (extent.max() / n)))), 2**24)
+    mesh = t * (12 + 36 + (48 if high.corner_uvs is not None else 0)) + len(high.positions) * 24
+    grid = voxels * 4 + t * (96 + 4 * 3 + 8 * 3 + 8)
+    channels = [3 if m in ("normal", "fragments") else (1 if m == "miss" else 3) for m in settings.maps]
+    images = w * h * (4 * (sum(channels) + 3) + 2)
+    band = MAX_FRAGMENTS_PER_BAND * (40 + 4 * (4 + 3 * len(settings.maps))) + MAX_BUFFER_BYTES_PER_BAND
+    encode = w * h * 3 * 2 * 1.5  # the largest map's scanlines and its compressed stream
+    low_mesh = low.triangle_count * 400
+    return int(150 * 2**20 + mesh + grid + images + band + encode + low_mesh)
+
+
 def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = None,
-         progress: Progress | None = None, cancel: CancelCheck | None = None) -> BakeResult:
-    """Bake the maps of `settings` from high onto low's UV layout."""
+         progress: Progress | None = None, cancel: CancelCheck | None = None,
+         memory_limit: int | None = None) -> BakeResult:
+    """Bake the maps of `settings` from high onto low's UV layout.
+
+    With memory_limit (bytes), a bake whose estimated peak would pass it is refused before it starts.
+    """
     from .accumulate import accumulate, new_buffer, resolve_channels, resolve_normals
     from .fragment import fragment
     from .maps import REGISTRY, Hits, SampleContext, accumulated
@@ -108,6 +140,12 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
             raise Canceled("the bake was canceled")
 
     _check_inputs(low, high, cage)
+    if memory_limit is not None:
+        need = estimate_memory(low, high, settings)
+        if need > memory_limit:
+            raise LimitError(f"this bake needs about {need / 2**30:.2f} GiB, over the memory limit of "
+                             f"{memory_limit / 2**30:.2f} GiB: lower the size or the maps, or raise the limit",
+                             field="memory_limit")
     missing = [m for m in settings.maps if m not in REGISTRY]
     if missing:
         raise SettingsError(f"map {missing[0]!r} is not available in this version", field="maps")
@@ -134,19 +172,34 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
 
     ctx = SampleContext(settings, grid, low, high, low_corners, low_normals, high_normals, tangents, signs,
                         front, back)
-    buffer, coverage = new_buffer(width * height, len(aux))
     high_corners = None
     if settings.fallback == "nearest":
         high_corners = np.ascontiguousarray(high.corner_positions(), np.float64)
     tally = RayTally(front, back, cage_corners is not None)
     fragments_total = 0
-    bands = _bands(low.corner_uvs, width, height, sub)
+    channels = 4 + 3 * len(aux)
+    bands = _bands(low.corner_uvs, width, height, sub, channels)
+    # Padding reaches `padding` texels, so each band is baked with that many rows of halo on both sides and
+    # only its own rows are kept: the result is the same as one whole-image pass.
+    halo = 0 if settings.fill else settings.padding
+    background = FLAT_TANGENT if settings.space == "tangent" else (0.0, 0.0, 0.0)
+    images: dict[str, np.ndarray] = {}
+    covered = np.zeros((height, width), np.bool_)
+    missed = np.zeros((height, width), np.bool_)
+    report_maps: dict = {}
+
+    def keep(name: str, band_image: np.ndarray, r0: int, r1: int, a: int) -> None:
+        if name not in images:
+            images[name] = np.empty((height, width, band_image.shape[2]), np.float32)
+        images[name][r0:r1] = band_image[r0 - a:r1 - a]
+
     with prof.stage("GenerateNormalMap"):
         for band_index, (r0, r1) in enumerate(bands):
+            a, b = max(0, r0 - halo), min(height, r1 + halo)
             with prof.stage("FragmentTriangle", low.triangle_count):
-                frags = fragment(low.corner_uvs, width, height, sub, (r0, r1))
+                frags = fragment(low.corner_uvs, width, height, sub, (a, b))
             fragments_total += len(frags)
-            values = np.empty((len(frags), buffer.shape[1]), np.float32)
+            values = np.empty((len(frags), channels), np.float32)
             for start in range(0, len(frags), CHUNK):
                 check_cancel()
                 part = _slice(frags, start, start + CHUNK)
@@ -154,7 +207,8 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
                     hit_tri, hit_bary, hit_dist, hit_kind = cast_samples(
                         grid, settings.rays, part, low_corners, low_normals, cage_corners, front, back,
                         settings.ignore_backfaces, high_corners)
-                tally.add(part.texel >= 0, hit_kind, hit_dist)
+                own = (part.texel >= r0 * width) & (part.texel < r1 * width)  # halo rows count in their own band
+                tally.add(own, hit_kind[own], hit_dist[own])
                 with prof.stage("ShadeNormals", len(part)):
                     shade_normals(hit_tri, hit_bary, part, high_normals, low_normals, tangents, signs,
                                   settings.space, settings.bitangent == "per-vertex", settings.green_up,
@@ -166,28 +220,35 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
                         spec.sampler(ctx, part, hits_part, values[start:start + CHUNK, c:c + 3])
                 done = (band_index + (start + len(part)) / max(len(frags), 1)) / len(bands)
                 report_progress("raycast", 0.05 + 0.8 * done)
+            buffer, coverage = new_buffer((b - a) * width, len(aux))
             with prof.stage("Accumulate", len(frags)):
-                accumulate(frags, values, buffer, coverage)
+                accumulate(frags, values, buffer, coverage, first_texel=a * width)
             del frags, values
-    check_cancel()
+            with prof.stage("ConvertTo32BitNormalized", 1):
+                encoded, band_covered = resolve_normals(buffer, background)
+                encoded = encoded.reshape(b - a, width, 3)
+                band_covered = band_covered.reshape(b - a, width)
+            covered[r0:r1] = band_covered[r0 - a:r1 - a]
+            missed[r0:r1] = ((coverage > 0) & (buffer[:, 3] <= 0)).reshape(b - a, width)[r0 - a:r1 - a]
+            with prof.stage("FilterUncastPixels", 1):
+                keep("normal", _pad(encoded, band_covered, settings), r0, r1, a)
+            for k, spec in enumerate(aux):
+                with prof.stage("Resolve:" + spec.name, 1):
+                    mean = resolve_channels(buffer, 4 + 3 * k).reshape(b - a, width, 3)
+                    image = spec.resolve(ctx, mean, band_covered, report_maps) if spec.resolve else mean
+                    image = np.ascontiguousarray(image, np.float32)
+                    image[~band_covered] = spec.background
+                with prof.stage("FilterUncastPixels", 1):
+                    keep(spec.name, _pad(image, band_covered, settings), r0, r1, a)
+            del buffer, coverage
+            check_cancel()
     report_progress("fill", 0.9)
-    images = {}
-    with prof.stage("ConvertTo32BitNormalized", 1):
-        background = FLAT_TANGENT if settings.space == "tangent" else (0.0, 0.0, 0.0)
-        encoded, covered = resolve_normals(buffer, background)
-        encoded = encoded.reshape(height, width, 3)
-        covered = covered.reshape(height, width)
-    with prof.stage("FilterUncastPixels", 1):
-        images["normal"] = _fill(encoded, covered, settings)
-    report_maps = {}
-    for k, spec in enumerate(aux):
-        with prof.stage("Resolve:" + spec.name, 1):
-            mean = resolve_channels(buffer, 4 + 3 * k).reshape(height, width, 3)
-            image = spec.resolve(ctx, mean, covered, report_maps) if spec.resolve else mean
-            image = np.ascontiguousarray(image, np.float32)
-            image[~covered] = spec.background
+    if settings.fill:
+        from .fill import fill_all
+
         with prof.stage("FilterUncastPixels", 1):
-            images[spec.name] = _fill(image, covered, settings)
+            for name in list(images):
+                images[name] = fill_all(images[name], covered)
     if "normal" not in settings.maps:
         del images["normal"]
     if "fragments" in settings.maps:
@@ -196,7 +257,7 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
         with prof.stage("FragmentDebugImage", 1):
             images["fragments"] = debug_image(low.corner_uvs, width, height)
     if "miss" in settings.maps:
-        images["miss"] = ((coverage > 0) & (buffer[:, 3] <= 0)).reshape(height, width, 1).astype(np.float32)
+        images["miss"] = missed.reshape(height, width, 1).astype(np.float32)
     report_progress("encode", 0.95)
     report = {
         "baker": "meshbake " + __version__,
@@ -214,8 +275,7 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
         "bands": len(bands),
         "rays": tally.report(),
         "maps": report_maps,
-        "coverage": {"texels_covered": int(covered.sum()),
-                     "texels_missed": int(((coverage > 0) & (buffer[:, 3] <= 0)).sum())},
+        "coverage": {"texels_covered": int(covered.sum()), "texels_missed": int(missed.sum())},
         "threads": _threads(),
         "stages": prof.as_list(),
         "total_s": round(prof.measured(), 6),
@@ -277,17 +337,13 @@ def _slice(frags, a: int, b: int):
     return Fragments(frags.texel[a:b], frags.area[a:b], frags.triangle[a:b], frags.bary[a:b])
 
 
-def _fill(encoded: np.ndarray, covered: np.ndarray, settings: BakeSettings) -> np.ndarray:
-    if not settings.fill and settings.padding == 0:
-        return encoded
-    from .fill import fill_all, pad
+def _pad(image: np.ndarray, covered: np.ndarray, settings: BakeSettings) -> np.ndarray:
+    if settings.fill or settings.padding == 0:
+        return image  # the whole-image fill runs once, after every band
+    from .fill import pad
 
-    if settings.fill:
-        return fill_all(encoded, covered)
-    if settings.padding > 0:
-        out, _ = pad(encoded, covered, settings.padding)
-        return out
-    return encoded
+    out, _ = pad(image, covered, settings.padding)
+    return out
 
 
 def _mesh_info(mesh: Mesh) -> dict:
@@ -363,7 +419,8 @@ def _write_atomic(path: Path, data: bytes) -> None:
 
 def bake_files(low: str | Path, high: str | Path, outdir: str | Path, settings: BakeSettings, *,
                cage: str | Path | None = None, progress: Progress | None = None,
-               cancel: CancelCheck | None = None) -> tuple[dict, list[OutputFile]]:
+               cancel: CancelCheck | None = None,
+               memory_limit: int | None = DEFAULT_MEMORY_LIMIT) -> tuple[dict, list[OutputFile]]:
     """Load, bake, write every map and report.json into outdir. Returns (report, outputs)."""
     from .io import load_mesh
 
@@ -374,7 +431,9 @@ def bake_files(low: str | Path, high: str | Path, outdir: str | Path, settings: 
     high_mesh = load_mesh(high, role="high")
     cage_mesh = load_mesh(cage, role="cage") if cage is not None else None
     load_s = time.perf_counter() - t0
-    result = bake(low_mesh, high_mesh, settings, cage=cage_mesh, progress=progress, cancel=cancel)
+    result = bake(low_mesh, high_mesh, settings, cage=cage_mesh, progress=progress, cancel=cancel,
+                  memory_limit=memory_limit)
+    result.report["memory_estimate_bytes"] = estimate_memory(low_mesh, high_mesh, settings)
     result.report["stages"].insert(0, {"stage": "LoadMeshes", "count": 2 + (cage is not None),
                                        "self_s": round(load_s, 6), "total_s": round(load_s, 6), "depth": 0})
     outputs = write_outputs(result, outdir, settings)

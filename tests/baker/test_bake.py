@@ -124,3 +124,19 @@ def test_green_down_flips_only_the_green_channel(spot):
     down = bake(low, high, BakeSettings(size=128, front=0.06, back=0.06, padding=0, preset="unreal")).images["normal"]
     np.testing.assert_array_equal(up[..., [0, 2]], down[..., [0, 2]])
     np.testing.assert_allclose(up[..., 1], 1 - down[..., 1], atol=1e-6)
+
+
+@pytest.mark.parametrize("padding, fill", [(16, False), (0, False), (3, True)])
+def test_banded_bake_equals_the_whole_image_bake(spot, monkeypatch, padding, fill):
+    """Bands with a halo of `padding` rows give the same maps as one pass over the whole image."""
+    import baker.pipeline as pipeline
+
+    low, high = spot
+    settings = BakeSettings(size=256, front=0.06, back=0.06, padding=padding, fill=fill, maps="normal,miss")
+    whole = bake(low, high, settings)
+    monkeypatch.setattr(pipeline, "MAX_BUFFER_BYTES_PER_BAND", 256 * 256 * 5 * 4 // 7)
+    banded = bake(low, high, settings)
+    assert banded.report["bands"] >= 7
+    for name in ("normal", "miss"):
+        np.testing.assert_array_equal(banded.images[name], whole.images[name])
+    assert banded.report["rays"]["cast"] == whole.report["rays"]["cast"]

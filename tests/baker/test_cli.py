@@ -98,3 +98,11 @@ def test_unwritable_output(tmp_path, meshes):
     spot = meshes / "spot"
     r = meshbake(spot / "spot_low.obj", spot / "spot_high.obj", "-o", blocker / "sub", "--size", "8")
     assert_bad_input(r)
+
+
+def test_memory_limit_refuses_a_bake_that_cannot_fit(tmp_path, meshes):
+    spot = meshes / "spot"
+    r = meshbake(spot / "spot_low.obj", spot / "spot_high.obj", "-o", tmp_path / "o", "--size", "8192",
+                 "--memory-limit", "200M")
+    assert_bad_input(r, "memory limit")
+    assert not (tmp_path / "o" / "normal.png").exists()
