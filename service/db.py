@@ -18,7 +18,9 @@ def make_engine(url: str, *, busy_timeout_ms: int = 30_000) -> Engine:
     if parsed.get_backend_name() == "sqlite":
         if parsed.database and parsed.database != ":memory:":
             Path(parsed.database).parent.mkdir(parents=True, exist_ok=True)
-        engine = create_engine(url, connect_args={"timeout": busy_timeout_ms / 1000, "check_same_thread": False})
+        # The API's thread pool (40 threads) may all read at once: let the pool grow rather than time out.
+        engine = create_engine(url, connect_args={"timeout": busy_timeout_ms / 1000, "check_same_thread": False},
+                               pool_size=8, max_overflow=48)
 
         @event.listens_for(engine, "connect")
         def _on_connect(dbapi_connection, _record):

@@ -90,7 +90,7 @@ async def bake_events(
     last_event_id: Annotated[str | None, Header(alias="Last-Event-ID")] = None,
 ):
     await run_in_threadpool(jobs.get, svc, job_id, owner)  # 404 before the stream starts
-    after = int(last_event_id) if last_event_id and last_event_id.isdigit() else 0
+    after = int(last_event_id) if last_event_id and re.fullmatch(r"[0-9]{1,18}", last_event_id) else 0
 
     async def stream():
         nonlocal after

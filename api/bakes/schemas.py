@@ -36,7 +36,7 @@ def parse_settings(text: str | None) -> tuple[BakeSettings, JobOptions]:
     if text is not None and text.strip():
         try:
             data = json.loads(text)
-        except json.JSONDecodeError as exc:
+        except (ValueError, RecursionError) as exc:  # JSONDecodeError is a ValueError
             raise InvalidSettings(f"settings is not valid JSON: {exc}", field="settings") from None
         if not isinstance(data, dict):
             raise InvalidSettings("settings must be a JSON object", field="settings")

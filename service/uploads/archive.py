@@ -104,9 +104,9 @@ def extract(role: str, source: str | Path, dest: Path, limits: ZipLimits) -> Pur
             target = (dest / rel).resolve()
             if not target.is_relative_to(dest):  # belt and braces: _check_name already refused this
                 raise InvalidUpload(f"{role}: unsafe name {info.filename!r}", field=role)
-            target.parent.mkdir(parents=True, exist_ok=True)
             size = 0
             try:
+                target.parent.mkdir(parents=True, exist_ok=True)
                 with zf.open(info) as src, open(target, "wb") as out:
                     while chunk := src.read(1 << 20):
                         size += len(chunk)

@@ -80,7 +80,7 @@ def _gltf_document(role: str, path: Path) -> tuple[dict, str, bool]:
         text, fmt, has_bin = data, "gltf", False
     try:
         doc = json.loads(text)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except (ValueError, RecursionError) as exc:  # not UTF-8, not JSON, nested past reason
         raise MeshError(f"{role}: {path.name} is not valid glTF JSON ({exc})", field=role) from None
     if not isinstance(doc, dict) or not isinstance(doc.get("asset"), dict):
         raise MeshError(f"{role}: {path.name} is not a glTF file (no 'asset')", field=role)
@@ -93,6 +93,13 @@ def _gltf_document(role: str, path: Path) -> tuple[dict, str, bool]:
 
 def inspect_gltf(role: str, path: Path) -> MeshInfo:
     doc, fmt, has_bin = _gltf_document(role, path)
+    try:
+        return _inspect_gltf(role, path, doc, fmt, has_bin)
+    except (TypeError, KeyError, AttributeError, ValueError, IndexError) as exc:  # a field of the wrong shape
+        raise MeshError(f"{role}: {path.name} is malformed glTF ({type(exc).__name__}: {exc})", field=role) from None
+
+
+def _inspect_gltf(role: str, path: Path, doc: dict, fmt: str, has_bin: bool) -> MeshInfo:
     accessors = doc.get("accessors") or []
     triangles, has_uvs = 0, False
 
