@@ -34,17 +34,22 @@ def _field_option(parser: argparse.ArgumentParser, name: str, info) -> None:
         parser.add_argument(flag, default=argparse.SUPPRESS, metavar=name.upper(), help=help_text)
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The `bake` subcommand's arguments: the two meshes, the output folder and every BakeSettings field."""
+def add_settings_arguments(group) -> None:
+    """One option per BakeSettings field (unset options stay out of the namespace). `meshbake bake` and
+    `meshbake submit` both call this, so they take exactly the same bake options."""
     from .settings import BakeSettings
 
+    for name, info in BakeSettings.model_fields.items():
+        _field_option(group, name, info)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The `bake` subcommand's arguments: the two meshes, the output folder and every BakeSettings field."""
     parser.add_argument("low", help="low-poly mesh with UVs (OBJ, glTF, GLB): the bake target")
     parser.add_argument("high", help="high-poly mesh (OBJ, glTF, GLB): the detail to bake")
     parser.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="folder for the maps and report")
     parser.add_argument("--cage", metavar="CAGE", help="cage mesh: the low-poly mesh with pushed-out vertices")
-    group = parser.add_argument_group("bake settings")
-    for name, info in BakeSettings.model_fields.items():
-        _field_option(group, name, info)
+    add_settings_arguments(parser.add_argument_group("bake settings"))
     parser.add_argument("--threads", type=int, metavar="N", help="numba threads (default: every core)")
     parser.add_argument("--memory-limit", metavar="BYTES", default="1.75G",
                         help="refuse a bake whose estimated peak memory passes this (e.g. 1500M, 4G; default 1.75G)")
@@ -52,7 +57,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
 
-def _settings(args: argparse.Namespace):
+def settings_from_args(args: argparse.Namespace):
+    """The BakeSettings of the options add_settings_arguments added; raises pydantic's ValidationError
+    (validation_message turns it into the CLI's one line)."""
     from .settings import BakeSettings
 
     values = {}
@@ -73,7 +80,7 @@ def _coerce(text: str):
         return text
 
 
-def _validation_message(error) -> str:
+def validation_message(error) -> str:
     parts = []
     for e in error.errors():
         where = ".".join(str(p) for p in e.get("loc", ())) or "settings"
@@ -125,9 +132,9 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
 
     try:
-        settings = _settings(args)
+        settings = settings_from_args(args)
     except ValidationError as error:
-        return fail(_validation_message(error))
+        return fail(validation_message(error))
     if args.threads is not None and not args.threads >= 1:
         return fail("--threads must be at least 1")
     limit = parse_bytes(args.memory_limit)
