@@ -19,8 +19,9 @@ from ..uploads.ingest import ROLES, receive, store
 from .models import Job, JobEvent
 from .store import IdempotencyConflict, JobRunning
 
-MEDIA_TYPES = {".png": "image/png", ".exr": "image/x-exr", ".json": "application/json"}
-_OUTPUT_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}\.(png|exr|json)$")
+MEDIA_TYPES = {".png": "image/png", ".exr": "image/x-exr", ".json": "application/json",
+               ".glb": "model/gltf-binary"}
+_OUTPUT_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}\.(png|exr|json|glb)$")
 
 
 def new_job_id() -> str:
