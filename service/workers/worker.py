@@ -109,8 +109,14 @@ def worker_main(spec: WorkerSpec, ready) -> None:
     """`ready` is the sending end of a pipe: one message once warm. SIGTERM asks for a graceful stop: the bake
     in hand is canceled and its job goes back to the queue."""
     _die_with_parent(spec.parent_pid)
-    shutdown = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: shutdown.set())
+    shutdown, warm = threading.Event(), False
+
+    def on_sigterm(*_):
+        shutdown.set()
+        if not warm:  # nothing in hand: no need to sit out a warm-up that may take long
+            raise SystemExit(0)
+
+    signal.signal(signal.SIGTERM, on_sigterm)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group; the supervisor stops us
     logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {spec.worker_id} %(levelname)s %(message)s")
     try:
@@ -135,6 +141,7 @@ def worker_main(spec: WorkerSpec, ready) -> None:
     storage = LocalStorage(spec.data)
     zip_limits = ZipLimits(spec.zip_max_total, spec.zip_max_ratio, spec.zip_max_members)
     hook = _test_hook()
+    warm = True
     ready.send("warm")
     ready.close()
     while not shutdown.is_set():
