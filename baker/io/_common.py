@@ -33,22 +33,23 @@ def weld(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Merge exactly equal positions. Returns (unique positions in first-use order, old -> new index)."""
     n = len(positions)
     if n == 0:
-        return positions.reshape(0, 3), np.zeros(0, np.int64)
+        return np.zeros((0, 3)), np.zeros(0, np.int64)
     q = np.ascontiguousarray(positions, dtype=np.float64) + 0.0  # -0.0 becomes 0.0
-    order = np.lexsort((q[:, 2], q[:, 1], q[:, 0]))
-    s = q[order]
+    order = np.lexsort((q[:, 2], q[:, 1], q[:, 0]))  # stable: equal rows keep their input order
+    s = np.take(q, order, axis=0)
     new_group = np.empty(n, bool)
     new_group[0] = True
     np.any(s[1:] != s[:-1], axis=1, out=new_group[1:])
-    group_sorted = np.cumsum(new_group) - 1
-    group = np.empty(n, np.int64)
-    group[order] = group_sorted
-    # renumber groups by their first occurrence so output order follows the input
-    first = np.full(group_sorted[-1] + 1, n, np.int64)
-    np.minimum.at(first, group, np.arange(n))
-    rank = np.empty_like(first)
-    rank[np.argsort(first, kind="stable")] = np.arange(len(first))
-    return q[np.sort(first)], rank[group]
+    starts = np.flatnonzero(new_group)
+    if len(starts) == n:
+        return q, np.arange(n, dtype=np.int64)
+    first = order[starts]  # each group's smallest input index, thanks to the stable sort
+    by_first = np.argsort(first, kind="stable")
+    rank = np.empty(len(starts), np.int64)
+    rank[by_first] = np.arange(len(starts))
+    remap = np.empty(n, np.int64)
+    remap[order] = rank[np.cumsum(new_group) - 1]
+    return np.take(q, first[by_first], axis=0), remap
 
 
 def finish(
@@ -75,9 +76,8 @@ def finish(
     positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     triangles = np.asarray(triangles).reshape(-1, 3)
 
-    bad = ~np.isfinite(positions).all(axis=1)
-    if bad.any():
-        k = int(bad.sum())
+    if not np.isfinite(positions).all():
+        k = int((~np.isfinite(positions).all(axis=1)).sum())
         raise MeshError(
             f"{label}: {k:,} of {len(positions):,} vertices have NaN or infinite coordinates"
         )
@@ -128,20 +128,22 @@ def finish(
         stats["zero_uv_area"] = 0
     else:
         corner_uvs = np.asarray(corner_uvs, dtype=np.float64).reshape(T, 3, 2)
-        bad = ~np.isfinite(corner_uvs).all(axis=(1, 2))
-        if bad.any():
+        if not np.isfinite(corner_uvs).all():
+            bad = ~np.isfinite(corner_uvs).all(axis=(1, 2))
             raise MeshError(f"{label}: {int(bad.sum()):,} triangles have NaN or infinite UV coordinates")
         if uv_missing and require_uvs:
             raise MeshError(
                 f"{label}: {uv_missing:,} faces have no UV coordinates; the low-poly mesh needs UVs on "
                 "every face to bake into"
             )
-        a = corner_uvs[:, 1] - corner_uvs[:, 0]
-        b = corner_uvs[:, 2] - corner_uvs[:, 0]
-        c = b - a
-        area2 = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-        longest_uv = np.maximum(np.maximum((a * a).sum(1), (b * b).sum(1)), (c * c).sum(1))
-        stats["zero_uv_area"] = int((np.abs(area2) <= ZERO_AREA_REL * longest_uv).sum())
+        u = corner_uvs[:, :, 0]
+        v = corner_uvs[:, :, 1]
+        au, av = u[:, 1] - u[:, 0], v[:, 1] - v[:, 0]
+        bu, bv = u[:, 2] - u[:, 0], v[:, 2] - v[:, 0]
+        cu, cv = bu - au, bv - av
+        area2 = np.abs(au * bv - av * bu)
+        longest_uv = np.maximum(np.maximum(au * au + av * av, bu * bu + bv * bv), cu * cu + cv * cv)
+        stats["zero_uv_area"] = int(np.count_nonzero(area2 <= ZERO_AREA_REL * longest_uv))
     if uv_missing:
         warnings_.append(f"{uv_missing:,} faces have no UVs; their UVs were set to (0, 0)")
     stats["uv_missing"] = int(uv_missing)
@@ -149,17 +151,21 @@ def finish(
     # normals: the file's where usable, else smooth; a smooth normal that cancels out falls back to the face's
     replaced = 0
     if corner_normals is not None:
-        cn = np.asarray(corner_normals, dtype=np.float32).reshape(T, 3, 3)
-        absent = np.isnan(cn).all(axis=2)  # readers mark corners without a normal with NaN
+        cn = np.array(corner_normals, dtype=np.float32).reshape(T, 3, 3)  # a copy: normalised in place
         with np.errstate(over="ignore", invalid="ignore"):
-            length = np.sqrt(np.einsum("tci,tci->tc", cn, cn, dtype=np.float64))
-        usable = np.isfinite(length) & (length > 1e-30)
-        cn = (cn / np.where(usable, length, 1.0)[..., None]).astype(np.float32)
-        if not usable.all():
+            l2 = np.einsum("tci,tci->tc", cn, cn)
+            usable = np.isfinite(l2) & (l2 > 1e-30)
+        if usable.all():
+            cn /= np.sqrt(l2)[..., None]
+            stats["normals"] = "file"
+        else:
+            absent = np.isnan(cn[..., 0])  # readers mark corners without a normal with NaN
+            with np.errstate(invalid="ignore"):
+                cn /= np.sqrt(np.where(usable, l2, 1.0))[..., None]
             smooth = _smooth(positions, triangles, n)
             cn[~usable] = smooth[~usable]
-        replaced = int((~absent & ~usable).sum())
-        stats["normals"] = "file" if usable.all() else ("computed" if absent.all() else "mixed")
+            replaced = int((~absent & ~usable).sum())
+            stats["normals"] = "computed" if absent.all() else "mixed"
         normals = cn
     else:
         normals = _smooth(positions, triangles, n)

@@ -43,6 +43,7 @@ from baker.mesh import Material, Mesh
 
 MAX_DATA_URI_BYTES = 256 * 1024 * 1024  # decoded bytes of one data: URI
 MAX_NODE_VISITS = 1_000_000  # node instances in one scene walk (a DAG can multiply them)
+MAX_TRIANGLES = 100_000_000  # triangles a scene may expand to through instancing
 
 _GLB_MAGIC = b"glTF"
 _CHUNK_JSON = 0x4E4F534A
@@ -86,6 +87,7 @@ class _Reader:
         self.bin: memoryview | None = None
         self._buffers: dict[int, memoryview] = {}
         self._textures: dict[int, object] = {}
+        self._floats: dict[tuple, np.ndarray] = {}
         self.doc: dict = {}
 
     # ----- errors and JSON access -----
@@ -273,6 +275,8 @@ class _Reader:
                 data = memoryview(value)
             else:
                 try:
+                    if value.exists() and not value.is_file():
+                        raise self.err(f"{what}: {uri!r} is not a regular file")
                     size = value.stat().st_size
                     if size < length:
                         raise self.err(f"{what}: {uri!r} has {size:,} bytes, byteLength says {length:,}")
@@ -280,8 +284,6 @@ class _Reader:
                         data = memoryview(fh.read(length))
                 except FileNotFoundError:
                     raise self.err(f"{what}: buffer file {uri!r} not found beside the glTF file") from None
-                except IsADirectoryError:
-                    raise self.err(f"{what}: {uri!r} is a folder, not a buffer file") from None
                 except OSError as exc:
                     raise self.err(f"{what}: cannot read {uri!r}: {exc.strerror or exc}") from None
         if len(data) < length:
@@ -376,6 +378,16 @@ class _Reader:
                 continue
 
     def floats(self, i, what: str, types: tuple[str, ...]) -> np.ndarray:
+        """The accessor as float64 (normalized integers scaled); cached, so treat it as read-only."""
+        key = (i, types) if _is_int(i) else None
+        if key in self._floats:
+            return self._floats[key]
+        out = self._floats_uncached(i, what, types)
+        if key is not None:
+            self._floats[key] = out
+        return out
+
+    def _floats_uncached(self, i, what: str, types: tuple[str, ...]) -> np.ndarray:
         arr, acc = self.accessor(i, what, types)
         normalized = acc.get("normalized", False) is True
         if arr.dtype.kind == "f":
@@ -509,15 +521,19 @@ class _Reader:
             return [(j, np.eye(4), self._mesh_name(j, None)) for j in range(len(meshes))]
         out = []
         visits = 0
-        stack = [(r, np.eye(4), ()) for r in reversed(roots)]
+        on_path: set[int] = set()
+        stack: list = [("enter", r, np.eye(4)) for r in reversed(roots)]
         while stack:
-            j, parent, path = stack.pop()
+            step, j, parent = stack.pop()
+            if step == "exit":
+                on_path.discard(j)
+                continue
             visits += 1
             if visits > MAX_NODE_VISITS:
                 raise self.err(f"the node hierarchy expands to more than {MAX_NODE_VISITS:,} nodes")
-            if j in path:
-                raise self.err(f"the node hierarchy has a cycle through nodes[{j}]")
             node = self.item("nodes", j, "a scene or node")
+            if j in on_path:
+                raise self.err(f"the node hierarchy has a cycle through nodes[{j}]")
             world = parent @ self.node_matrix(node, f"nodes[{j}]")
             if node.get("mesh") is not None:
                 mi = node["mesh"]
@@ -526,8 +542,10 @@ class _Reader:
             kids = node.get("children", [])
             if not isinstance(kids, list):
                 raise self.err(f"nodes[{j}] has an invalid 'children'")
+            on_path.add(j)
+            stack.append(("exit", j, None))
             for c in reversed(kids):
-                stack.append((c, world, path + (j,)))
+                stack.append(("enter", c, world))
         return out
 
     def _mesh_name(self, mi: int, node: dict | None) -> str:
@@ -592,6 +610,7 @@ def load_gltf(path: Path, label: str, *, require_uvs: bool = False) -> Mesh:
     have_uv = have_n = have_c = False
     uv_missing = 0
     offset = 0
+    total_tris = 0
     default_material = len(r.array("materials"))
     used_default = False
     for inst, (mi, world, name) in enumerate(r.instances()):
@@ -653,6 +672,9 @@ def load_gltf(path: Path, label: str, *, require_uvs: bool = False) -> Mesh:
                 have_c = True
             if det < 0:
                 tri = tri[:, [0, 2, 1]]
+            total_tris += len(tri)
+            if total_tris > MAX_TRIANGLES:
+                raise r.err(f"the scene expands to more than {MAX_TRIANGLES:,} triangles")
             inst_p.append(p)
             inst_t.append(tri + base)
             inst_uv.append(uv if uv is not None else n)

@@ -56,13 +56,16 @@ class Texture:
 def _open(source, name: str):
     from PIL import Image, UnidentifiedImageError  # lazy: Pillow costs import time
 
-    try:
-        if isinstance(source, (bytes, bytearray, memoryview)):
-            fp = io.BytesIO(bytes(source))
-        else:
-            fp = open(source, "rb")
-    except OSError as exc:
-        raise MeshError(f"{name}: cannot read image: {exc.strerror or exc}") from None
+    if isinstance(source, (bytes, bytearray, memoryview)):
+        fp = io.BytesIO(bytes(source))
+    else:
+        try:
+            if not Path(source).is_file():
+                raise MeshError(f"{name}: image file not found (or not a regular file)")
+            with open(source, "rb") as fh:
+                fp = io.BytesIO(fh.read())
+        except OSError as exc:
+            raise MeshError(f"{name}: cannot read image: {exc.strerror or exc}") from None
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", Image.DecompressionBombWarning)

@@ -131,8 +131,11 @@ def _mark_lines(chunk: bytes, keyword: bytes, marker: bytes) -> bytes:
     return chunk.replace(b"\n" + keyword, b"\n" + marker + b" ")
 
 
-def _parse_floats(label, lines: _Lines, code: int, keyword: str):
-    """All numbers of the lines of one kind: (values (n, maxcount) NaN-padded, counts, line indices)."""
+def _parse_floats(label, lines: _Lines, code: int, keyword: str, max_count: int):
+    """All numbers of the lines of one kind: (values (n, maxcount) NaN-padded, counts, line indices).
+
+    A line with more than `max_count` numbers is an error, found before the padded table is allocated.
+    """
     chunk, idx, starts = lines.gather(code)
     n = len(idx)
     if n == 0:
@@ -150,6 +153,9 @@ def _parse_floats(label, lines: _Lines, code: int, keyword: str):
             c = int(counts.max())
             if int(counts.min()) == c:
                 return vals.reshape(n, c + 1)[:, 1:], counts, idx
+            if c > max_count:
+                raise _first_bad_line(label, lines, idx, counts > max_count,
+                                      f"'{keyword}' line with more than {max_count} numbers")
             keep = np.ones(len(vals), bool)
             keep[mark] = False
             return _ragged(vals[keep], counts, n), counts, idx
@@ -175,6 +181,9 @@ def _parse_floats(label, lines: _Lines, code: int, keyword: str):
             except ValueError:
                 raise _float_error(label, keyword, text, i + 1) from None
         raise MeshError(f"{label}: unreadable numbers in '{keyword}' lines")
+    if int(counts.max()) > max_count:
+        raise _first_bad_line(label, lines, idx, counts > max_count,
+                              f"'{keyword}' line with more than {max_count} numbers")
     return _ragged(vals, counts, n), counts, idx
 
 
@@ -196,7 +205,8 @@ def _first_bad_line(label, lines, idx, mask, what):
 
 
 _INDEX_MARK = 99999999999  # starts each face line in the fast path; larger than any valid index
-_SLASH_TO_SPACE = bytes.maketrans(b"/", b" ")
+# digits, minus and whitespace stay, slashes become spaces, anything else an 'x' that numpy refuses
+_FACE_TABLE = bytes(c if chr(c) in "0123456789- \n" else (32 if c == 47 else ord("x")) for c in range(256))
 
 
 def _uniform_slashes(reduced: bytes) -> int | None:
@@ -214,10 +224,8 @@ def _faces_fast(chunk: bytes, n: int):
     Returns None whenever anything is unusual; the byte scan then parses (or explains) the file.
     """
     s = _mark_lines(chunk, b"f ", str(_INDEX_MARK).encode())
-    if s.translate(None, b"0123456789 \n/-"):
-        return None
     if b"-" in s and (b"--" in s or b"- " in s or b"-/" in s or b"-\n" in s):
-        return None
+        return None  # numpy would read a lone "-" as part of the next number
     dd = 0
     tokens = None
     k = 0
@@ -236,9 +244,8 @@ def _faces_fast(chunk: bytes, n: int):
         if k is None:
             return None
         tokens = (len(reduced) - (n + 1)) // (k + 1)
-        s = s.translate(_SLASH_TO_SPACE)
     try:
-        vals = np.fromstring(s, dtype=np.int64, sep=" ")
+        vals = np.fromstring(s.translate(_FACE_TABLE), dtype=np.int64, sep=" ")
     except ValueError:
         return None
     mark = np.flatnonzero(vals == _INDEX_MARK)
@@ -251,14 +258,19 @@ def _faces_fast(chunk: bytes, n: int):
         counts = per_line // (k + 1)
     else:
         counts = per_line
-    keep = np.ones(len(vals), bool)
-    keep[mark] = False
-    vals = vals[keep].reshape(-1, k + 1)
-    zeros = vals == 0
-    if int(zeros.sum()) != dd or (dd and zeros[:, [0, -1]].any()):
+    if len(vals) == (3 * (k + 1) + 1) * n:  # all triangles: drop the marker column without a mask
+        vals = vals.reshape(n, -1)[:, 1:].reshape(-1, k + 1)
+    else:
+        keep = np.ones(len(vals), bool)
+        keep[mark] = False
+        vals = vals[keep].reshape(-1, k + 1)
+    if vals.size == 0:
+        return None
+    zero_count = int(np.count_nonzero(vals == 0)) if (dd or vals.min() <= 0) else 0
+    if zero_count != dd or (dd and ((vals[:, 0] == 0).any() or (vals[:, -1] == 0).any())):
         return None  # a genuine index 0: let the byte scan say where
     v = vals[:, 0]
-    vt = vals[:, 1] if k >= 1 and not (k == 2 and zeros[:, 1].all()) else None
+    vt = vals[:, 1] if k >= 1 and not (k == 2 and dd == len(vals)) else None
     vn = vals[:, 2] if k == 2 else None
     return v, vt, vn, counts
 
@@ -375,17 +387,20 @@ def _resolve(raw, before, total: int, label, lines, idx, counts, what, present=N
     """OBJ indices (1-based, negative = relative to what precedes the face's line) to 0-based, checked.
 
     `before` is, per face, how many entries of this kind precede its line (needed only for negative
-    indices). Corners where `present` is False (no index of this kind) come back as -1.
+    indices). Corners where `present` is False (no index of this kind, raw 0) come back as -1.
     """
-    neg = raw < 0
-    if neg.any():
-        out = np.where(neg, np.repeat(before, counts) + raw, raw - 1)
+    lo = int(raw.min())
+    if lo < 0:
+        out = np.where(raw < 0, np.repeat(before, counts) + raw, raw - 1)
     else:
         out = raw - 1
-    bad = (out < 0) | (out >= total)
-    if present is not None:
-        bad &= present
-        out = np.where(present, out, -1)
+    if present is not None and not present.all():
+        out[~present] = -1
+        bad = ((out < 0) | (out >= total)) & present
+    elif int(out.min()) < 0 or int(out.max()) >= total:
+        bad = (out < 0) | (out >= total)
+    else:
+        return out
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
         face = int(np.searchsorted(np.cumsum(counts), k, "right"))
@@ -551,7 +566,7 @@ def load_obj(path: Path, label: str, *, require_uvs: bool = False) -> Mesh:
         stats["unknown_statements"] = unknown
         stats["warnings"].append(f"{unknown:,} lines with unknown statements ignored")
 
-    v_rows, v_counts, v_idx = _parse_floats(label, lines, _V, "v")
+    v_rows, v_counts, v_idx = _parse_floats(label, lines, _V, "v", 7)
     if len(v_idx) and v_counts.min() < 3:
         raise _first_bad_line(label, lines, v_idx, v_counts < 3, "vertex with fewer than 3 coordinates")
     if len(v_idx) and v_counts.max() > 7:
@@ -567,7 +582,7 @@ def load_obj(path: Path, label: str, *, require_uvs: bool = False) -> Mesh:
             colors[has_a, 3] = v_rows[has_a, 6]
         stats["vertex_colors"] = True
 
-    vt_rows, vt_counts, vt_idx = _parse_floats(label, lines, _VT, "vt")
+    vt_rows, vt_counts, vt_idx = _parse_floats(label, lines, _VT, "vt", 3)
     if len(vt_idx) and vt_counts.max() > 3:
         raise _first_bad_line(label, lines, vt_idx, vt_counts > 3, "texture coordinate with more than 3 numbers")
     uv = np.zeros((len(vt_idx), 2))
@@ -575,7 +590,7 @@ def load_obj(path: Path, label: str, *, require_uvs: bool = False) -> Mesh:
         uv[:, : min(2, vt_rows.shape[1])] = vt_rows[:, :2]
         uv[np.isnan(uv) & (vt_counts[:, None] == 1) & (np.arange(2) == 1)] = 0.0  # "vt u": v defaults to 0
 
-    vn_rows, vn_counts, vn_idx = _parse_floats(label, lines, _VN, "vn")
+    vn_rows, vn_counts, vn_idx = _parse_floats(label, lines, _VN, "vn", 3)
     if len(vn_idx) and (vn_counts.min() < 3 or vn_counts.max() > 3):
         raise _first_bad_line(label, lines, vn_idx, vn_counts != 3, "normal without exactly 3 numbers")
     normals = vn_rows[:, :3] if len(vn_idx) else np.zeros((0, 3))
@@ -602,8 +617,9 @@ def load_obj(path: Path, label: str, *, require_uvs: bool = False) -> Mesh:
 
     # fan triangulation: polygon corners c0, ck, ck+1
     F = len(counts)
-    if int(counts.max()) == 3:
-        tri_corner = np.arange(3 * F, dtype=np.int64).reshape(F, 3)
+    all_triangles = int(counts.max()) == 3
+    if all_triangles:
+        tri_corner = None  # corner c of triangle t is corner 3t + c
         face_of_tri = np.arange(F, dtype=np.int64)
     else:
         ntri = counts - 2
@@ -615,21 +631,30 @@ def load_obj(path: Path, label: str, *, require_uvs: bool = False) -> Mesh:
     stats["polygons"] = F
     stats["ngons_triangulated"] = int((counts > 3).sum())
 
-    triangles = np.take(cv, tri_corner)
+    def per_triangle(corner_values):
+        return corner_values.reshape(-1, 3) if all_triangles else np.take(corner_values, tri_corner)
+
+    triangles = per_triangle(cv)
     corner_uvs = None
     uv_missing = 0
     if cvt is not None and len(vt_idx):
-        ti = np.take(cvt, tri_corner)
-        missing = ti < 0
-        corner_uvs = np.take(uv, np.maximum(ti, 0), axis=0)
-        if missing.any():
+        ti = per_triangle(cvt)
+        if int(ti.min()) >= 0:
+            corner_uvs = np.take(uv, ti, axis=0)
+        else:
+            missing = ti < 0
+            corner_uvs = np.take(uv, np.maximum(ti, 0), axis=0)
             corner_uvs[missing] = 0.0
             uv_missing = int(np.unique(face_of_tri[missing.any(axis=1)]).size)
     corner_normals = None
     if cvn is not None and len(vn_idx):
-        ni = np.take(cvn, tri_corner)
-        corner_normals = np.take(normals, np.maximum(ni, 0), axis=0)
-        corner_normals[ni < 0] = np.nan
+        ni = per_triangle(cvn)
+        normals32 = normals.astype(np.float32)
+        if int(ni.min()) >= 0:
+            corner_normals = np.take(normals32, ni, axis=0)
+        else:
+            corner_normals = np.take(normals32, np.maximum(ni, 0), axis=0)
+            corner_normals[ni < 0] = np.nan
     corner_colors = np.take(colors, triangles, axis=0) if colors is not None else None
 
     # parts and materials from the statements before each face

@@ -361,6 +361,16 @@ f 3 2 4
     assert m.stats["paths_refused"] == 2  # and the absolute path of 'abs' (not used, still refused)
 
 
+def test_obj_mtllib_outside_folder_not_read(tmp_path):
+    (tmp_path / "lib.mtl").write_text("newmtl a\nKd 1 0 0\n")
+    sub = tmp_path / "sub"
+    sub.mkdir()
+    with OpenAudit() as audit:
+        m = load_mesh(write(sub / "x.obj", "mtllib ../lib.mtl\nusemtl a\n" + TRI + "f 1 2 3\n"))
+    assert m.stats["paths_refused"] == 1 and m.materials[0].base_color == (1, 1, 1, 1)
+    assert str(tmp_path / "lib.mtl") not in audit.opened
+
+
 def test_obj_single_mtl_material_used_without_usemtl(meshes, tmp_path):
     write(tmp_path / "one.mtl", "newmtl only\nKd 0.25 0.5 0.75\n")
     m = load_mesh(write(tmp_path / "one.obj", "mtllib one.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"))
@@ -701,6 +711,8 @@ TRI = "v 0 0 0\nv 1 0 0\nv 0 1 0\n"
     (TRI + "vt nan 0\nf 1/1 2/1 3/1\n", ["nan or infinite uv"]),
     ("v 0 0 0\nv 0 0 0\nv 0 0 0\nf 1 2 3\n", ["degenerate"]),
     (TRI + "v\n", ["line 4", "without values"]),
+    (TRI + "vt 0 0\nvt " + "1 " * 100000 + "\nf 1 2 3\n", ["line 5", "more than 3 numbers"]),
+    (TRI + "vn 0 0\nf 1//1 2//1 3//1\n", ["line 4", "exactly 3"]),
 ])
 def test_obj_errors(tmp_path, text, words):
     check_error(write(tmp_path / "bad.obj", text), *words)
@@ -754,10 +766,36 @@ def tri_doc_with(mutate):
     (lambda d: d["asset"].update(version="1.0"), ["version 1.0"]),
     (lambda d: d.update(scene=4), ["scenes[4]"]),
     (lambda d: d["scenes"][0].update(nodes=[]), ["no triangles"]),
+    (lambda d: d["accessors"][0].update(bufferView=None, count=10**10), ["implausibly large"]),
+    (lambda d: d["accessors"][1].update(componentType=5126), ["unsigned integers"]),
 ])
 def test_gltf_structure_errors(tmp_path, mutate, words):
     g, doc = tri_doc_with(mutate)
     check_error(g.glb(tmp_path / "bad.glb", doc=doc), *words)
+
+
+def test_gltf_instancing_is_bounded_and_deep_chains_are_fast(tmp_path, monkeypatch):
+    import time
+
+    g = triangle_gltf()
+    # a binary DAG: every level points twice at the next, 2**12 instances of one triangle
+    level = g.node(root=False, mesh=0)
+    for _ in range(12):
+        level = g.node(root=False, children=[level, level])
+    g.doc["scenes"][0]["nodes"] = [level]
+    path = g.glb(tmp_path / "dag.glb")
+    assert load_mesh(path).triangle_count == 2**12
+    monkeypatch.setattr(gltf_mod, "MAX_TRIANGLES", 1000)
+    check_error(path, "more than 1,000 triangles")
+    monkeypatch.undo()
+    g = triangle_gltf()
+    kid = 0
+    for _ in range(20000):  # a 20,000-deep chain of plain nodes
+        kid = g.node(root=False, children=[kid])
+    g.doc["scenes"][0]["nodes"] = [kid]
+    t = time.perf_counter()
+    assert load_mesh(g.glb(tmp_path / "chain.glb")).triangle_count == 1
+    assert time.perf_counter() - t < 5
 
 
 def test_gltf_index_out_of_range_and_nan(tmp_path):
