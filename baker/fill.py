@@ -35,8 +35,9 @@ from numba import njit, prange
 
 __all__ = ["pad", "fill_all"]
 
-_STRIP = 64  # columns per task of fill_all's column pass: one cache line of int16s per row, x2
+_STRIP = 512  # columns per task of fill_all's column pass (long enough runs of each row to vectorise)
 _ROWS_PER_TASK = 8  # rows per task of fill_all's row pass (amortises the per-task scratch)
+_PARALLEL_RING = 1 << 15  # rings with fewer texels run on one thread (see _label_ring_par)
 
 
 # --------------------------------------------------------------------------------------------
@@ -106,32 +107,27 @@ def _ring_one(covered, labels, unset):
     return start, count, cols
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def _label_ring(labels, start, count, cols, k, ylo, yhi):
-    for y in prange(ylo, yhi):
-        lab = labels[y]
-        s = start[y]
-        for i in range(count[y]):
-            lab[cols[s + i]] = k
+@njit(cache=True, nogil=True, inline="always")
+def _label_row(labels, start, count, cols, k, y):
+    lab = labels[y]
+    s = start[y]
+    for i in range(count[y]):
+        lab[cols[s + i]] = k
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _mean_of_filled(out, labels, y, x, k, acc):
-    """out[y, x] <- mean of the 8-neighbours with label < k (filled before ring k), fixed order."""
+    """out[y, x] <- mean of the 8-neighbours with label < k (filled before ring k), fixed order.
+
+    Plain 2-D indexing, no row views: a view costs reference counting per texel.
+    """
     h, w, c = out.shape
     for ch in range(c):
         acc[ch] = 0.0
     n = 0
-    for dy in (-1, 0, 1):
-        yy = y + dy
-        if yy < 0 or yy >= h:
-            continue
-        lab = labels[yy]
-        for dx in (-1, 0, 1):
-            xx = x + dx
-            if (dy == 0 and dx == 0) or xx < 0 or xx >= w:
-                continue
-            if lab[xx] < k:
+    for yy in range(max(y - 1, 0), min(y + 1, h - 1) + 1):
+        for xx in range(max(x - 1, 0), min(x + 1, w - 1) + 1):
+            if labels[yy, xx] < k:  # (y, x) itself is unset or k, never < k
                 n += 1
                 for ch in range(c):
                     acc[ch] += out[yy, xx, ch]
@@ -139,54 +135,88 @@ def _mean_of_filled(out, labels, y, x, k, acc):
         out[y, x, ch] = acc[ch] / n
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def _fill_ring(out, labels, start, count, cols, k, ylo, yhi, find_next, unset, nstart, ncount, ncols):
-    """Values of ring k (rows ylo..yhi-1) and, if find_next, ring k+1's lists (rows ylo-1..yhi)."""
+@njit(cache=True, nogil=True, inline="always")
+def _fill_row(out, labels, start, count, cols, k, y, find_next, unset, nstart, ncount, ncols, acc):
+    """Row y: values of its ring-k texels and, if find_next, its list of ring-(k+1) texels."""
     h, w, c = out.shape
+    s = start[y]
+    for i in range(count[y]):
+        _mean_of_filled(out, labels, y, cols[s + i], k, acc)
+    if not find_next:
+        return
+    # Merge rows y-1, y, y+1 of ring k (each sorted): every ring-k column c makes c-1..c+1 a
+    # candidate in row y. Starts arrive in order, so `done` (last column looked at) dedupes.
+    lab = labels[y]
+    i0 = start[y - 1] if y > 0 else 0
+    e0 = i0 + count[y - 1] if y > 0 else 0
+    i1 = start[y]
+    e1 = i1 + count[y]
+    i2 = start[y + 1] if y + 1 < h else 0
+    e2 = i2 + count[y + 1] if y + 1 < h else 0
+    big = w + 2
+    done = -1
+    base = nstart[y]
+    n = 0
+    while i0 < e0 or i1 < e1 or i2 < e2:
+        c0 = cols[i0] if i0 < e0 else big
+        c1 = cols[i1] if i1 < e1 else big
+        c2 = cols[i2] if i2 < e2 else big
+        if c0 <= c1 and c0 <= c2:
+            col = c0
+            i0 += 1
+        elif c1 <= c2:
+            col = c1
+            i1 += 1
+        else:
+            col = c2
+            i2 += 1
+        x0 = max(col - 1, done + 1)
+        x1 = min(col + 1, w - 1)
+        for x in range(x0, x1 + 1):
+            if lab[x] == unset:
+                ncols[base + n] = x
+                n += 1
+        if x1 > done:
+            done = x1
+    ncount[y] = n
+
+
+# One ring = a labelling pass, then a values-and-next-ring pass. Each pass has a parallel driver
+# (prange over rows) and a serial one: most rings hold a few tens of thousands of texels, less work
+# than waking the other thread twice costs on a busy machine, so small rings run on this thread.
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _label_ring_par(labels, start, count, cols, k, ylo, yhi):
+    for y in prange(ylo, yhi):
+        _label_row(labels, start, count, cols, k, y)
+
+
+@njit(cache=True, nogil=True)
+def _label_ring_seq(labels, start, count, cols, k, ylo, yhi):
+    for y in range(ylo, yhi):
+        _label_row(labels, start, count, cols, k, y)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _fill_ring_par(out, labels, start, count, cols, k, ylo, yhi, find_next, unset, nstart, ncount, ncols):
+    """Ring k's values (rows ylo..yhi-1) and, if find_next, ring k+1's lists (rows ylo-1..yhi)."""
+    h = out.shape[0]
     rlo = max(0, ylo - 1) if find_next else ylo
     rhi = min(h, yhi + 1) if find_next else yhi
     for y in prange(rlo, rhi):
-        acc = np.empty(c, np.float64)
-        s = start[y]
-        for i in range(count[y]):
-            _mean_of_filled(out, labels, y, cols[s + i], k, acc)
-        if not find_next:
-            continue
-        # Merge rows y-1, y, y+1 of ring k (each sorted): every ring-k column c makes c-1..c+1 a
-        # candidate in row y. Starts arrive in order, so `done` (last column looked at) dedupes.
-        lab = labels[y]
-        i0 = start[y - 1] if y > 0 else 0
-        e0 = i0 + count[y - 1] if y > 0 else 0
-        i1 = start[y]
-        e1 = i1 + count[y]
-        i2 = start[y + 1] if y + 1 < h else 0
-        e2 = i2 + count[y + 1] if y + 1 < h else 0
-        big = w + 2
-        done = -1
-        base = nstart[y]
-        n = 0
-        while i0 < e0 or i1 < e1 or i2 < e2:
-            c0 = cols[i0] if i0 < e0 else big
-            c1 = cols[i1] if i1 < e1 else big
-            c2 = cols[i2] if i2 < e2 else big
-            if c0 <= c1 and c0 <= c2:
-                col = c0
-                i0 += 1
-            elif c1 <= c2:
-                col = c1
-                i1 += 1
-            else:
-                col = c2
-                i2 += 1
-            x0 = max(col - 1, done + 1)
-            x1 = min(col + 1, w - 1)
-            for x in range(x0, x1 + 1):
-                if lab[x] == unset:
-                    ncols[base + n] = x
-                    n += 1
-            if x1 > done:
-                done = x1
-        ncount[y] = n
+        acc = np.empty(out.shape[2], np.float64)
+        _fill_row(out, labels, start, count, cols, k, y, find_next, unset, nstart, ncount, ncols, acc)
+
+
+@njit(cache=True, nogil=True)
+def _fill_ring_seq(out, labels, start, count, cols, k, ylo, yhi, find_next, unset, nstart, ncount, ncols):
+    h = out.shape[0]
+    rlo = max(0, ylo - 1) if find_next else ylo
+    rhi = min(h, yhi + 1) if find_next else yhi
+    acc = np.empty(out.shape[2], np.float64)
+    for y in range(rlo, rhi):
+        _fill_row(out, labels, start, count, cols, k, y, find_next, unset, nstart, ncount, ncols, acc)
 
 
 @njit(cache=True, nogil=True)
@@ -241,7 +271,7 @@ def pad(values, covered, padding: int, *, inplace: bool = False):
     rings = min(int(padding), h + w)  # no empty texel is farther than max(H, W) - 1
     if rings == 0 or not cov.any():
         return out, cov.copy()
-    label_type = np.uint16 if rings < 0xFFFF else np.uint32
+    label_type = np.uint8 if rings < 0xFF else np.uint16 if rings < 0xFFFF else np.uint32
     unset = label_type(np.iinfo(label_type).max)
     labels = np.empty((h, w), label_type)
     start, count, cols = _ring_one(cov, labels, unset)
@@ -252,14 +282,16 @@ def pad(values, covered, padding: int, *, inplace: bool = False):
         if ylo == yhi:
             break
         label_k = label_type(k)
-        _label_ring(labels, start, count, cols, label_k, ylo, yhi)
+        parallel = int(count.sum()) >= _PARALLEL_RING
+        (_label_ring_par if parallel else _label_ring_seq)(labels, start, count, cols, label_k, ylo, yhi)
         find_next = k < rings
         if find_next:
             room = _next_room(count, ylo, yhi, w, h, nstart, ncount)
             ncols = np.empty(room, np.int32)
         else:
             ncols = cols  # unused
-        _fill_ring(out, labels, start, count, cols, label_k, ylo, yhi, find_next, unset, nstart, ncount, ncols)
+        fill_ring = _fill_ring_par if parallel else _fill_ring_seq
+        fill_ring(out, labels, start, count, cols, label_k, ylo, yhi, find_next, unset, nstart, ncount, ncols)
         if not find_next:
             break
         start, nstart = nstart, start
@@ -274,31 +306,40 @@ def pad(values, covered, padding: int, *, inplace: bool = False):
 
 @njit(cache=True, nogil=True, parallel=True)
 def _nearest_in_column(covered, nearest):
-    """nearest[y, x] <- row of the covered texel nearest to (y, x) in column x (upper on ties), -1 if none."""
+    """nearest[y, x] <- row of the covered texel nearest to (y, x) in column x (upper on ties), -1 if none.
+
+    Sweeps down then up the rows of strips of columns: each strip is a task, and the inner loop runs
+    along the strip's part of a row with selects only, so it vectorises.
+    """
     h, w = covered.shape
+    far = np.int32(2 * h + 2)
     nstrips = (w + _STRIP - 1) // _STRIP
     for strip in prange(nstrips):
         x0 = strip * _STRIP
         x1 = min(w, x0 + _STRIP)
         m = x1 - x0
-        last = np.full(m, -1, np.int64)
+        last = np.full(m, -1, np.int32)
         for y in range(h):  # down: the nearest covered row at or above
+            yy = np.int32(y)
             cov = covered[y, x0:x1]
             dst = nearest[y, x0:x1]
             for j in range(m):
-                last[j] = y if cov[j] else last[j]
-                dst[j] = last[j]
+                above = yy if cov[j] else last[j]
+                last[j] = above
+                dst[j] = above
         for j in range(m):
             last[j] = -1
         for y in range(h - 1, -1, -1):  # up: the nearest at or below, if strictly nearer
+            yy = np.int32(y)
             cov = covered[y, x0:x1]
             dst = nearest[y, x0:x1]
             for j in range(m):
-                last[j] = y if cov[j] else last[j]
-                above = np.int64(dst[j])
-                below = last[j]
-                take_below = below >= 0 and (above < 0 or below - y < y - above)
-                dst[j] = below if take_below else above
+                below = yy if cov[j] else last[j]
+                last[j] = below
+                above = np.int32(dst[j])
+                d_above = yy - above if above >= 0 else far
+                d_below = below - yy if below >= 0 else far
+                dst[j] = below if d_below < d_above else above
 
 
 @njit(cache=True, nogil=True, parallel=True)
