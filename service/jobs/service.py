@@ -77,20 +77,19 @@ def submit(svc, *, owner: str, settings: BakeSettings, webhook_url: str | None,
             earlier = svc.store.find_idempotent(owner, idempotency_key)
             if earlier is not None:
                 return _replay(earlier, fingerprint, idempotency_key)
-        if svc.store.count_queued(owner) >= config.max_queued_per_key:
-            raise TooManyQueued(f"{config.max_queued_per_key} jobs are queued already, the limit per key "
-                                "(MESHBAKE_MAX_QUEUED_PER_KEY); wait for some to finish",
-                                limit="MESHBAKE_MAX_QUEUED_PER_KEY", value=config.max_queued_per_key,
-                                headers={"Retry-After": "30"})
-
         key = result_key(hashes, settings)
         try:
             with svc.files_lock:  # no sweep may take these files before the job that holds them exists
-                for item, path in received.values():
-                    store(svc.storage, item, path)
                 cached = svc.store.find_cached(owner, key)
                 if cached is not None and not svc.storage.exists(result_prefix(key) + "report.json"):
                     cached = None
+                if cached is None and svc.store.count_queued(owner) >= config.max_queued_per_key:
+                    raise TooManyQueued(f"{config.max_queued_per_key} jobs are queued already, the limit per key "
+                                        "(MESHBAKE_MAX_QUEUED_PER_KEY); wait for some to finish",
+                                        limit="MESHBAKE_MAX_QUEUED_PER_KEY", value=config.max_queued_per_key,
+                                        headers={"Retry-After": "30"})
+                for item, path in received.values():
+                    store(svc.storage, item, path)
                 job = svc.store.create(
                     id=new_job_id(), owner=owner, settings=settings.model_dump(mode="json"),
                     inputs={role: item.to_json() for role, (item, _) in received.items()}, result_key=key,
