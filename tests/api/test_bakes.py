@@ -162,18 +162,21 @@ def test_events_resume_after_last_event_id(client, spot_low, spot_high):
 
 
 def test_delete_removes_the_job_and_files_no_other_job_uses(server, client, spot_low, spot_high):
-    job = wait_status(client, submit(client, spot_low, spot_high, {**SMALL, "seed": 61}).json()["id"])
+    low = ("spot_low.obj", spot_low[1] + b"\n# a variant only this test uploads\n")
+    a = wait_status(client, submit(client, low, spot_high, {**SMALL, "seed": 61}).json()["id"])
+    b = wait_status(client, submit(client, low, spot_high, {**SMALL, "seed": 62}).json()["id"])
     store = server.store()
-    result_key = store.get(job["id"]).result_key
-    result_dir = server.data / "results" / result_key
-    assert (result_dir / "normal.png").is_file()
-    r = client.delete(f"/v1/bakes/{job['id']}")
-    assert r.status_code == 204
-    assert_problem(client.get(f"/v1/bakes/{job['id']}"), 404)
-    assert_problem(client.delete(f"/v1/bakes/{job['id']}"), 404)
+    result_dir = server.data / "results" / store.get(a["id"]).result_key
+    sha = a["inputs"]["low"]["sha256"]
+    upload = server.data / "sha256" / sha[:2] / sha
+    assert (result_dir / "normal.png").is_file() and upload.is_file()
+    assert client.delete(f"/v1/bakes/{a['id']}").status_code == 204
+    assert_problem(client.get(f"/v1/bakes/{a['id']}"), 404)
+    assert_problem(client.delete(f"/v1/bakes/{a['id']}"), 404)
     assert not result_dir.exists()
-    # The uploads are still used by other jobs of this module, so they stay.
-    assert (server.data / "sha256" / job["inputs"]["low"]["sha256"][:2] / job["inputs"]["low"]["sha256"]).is_file()
+    assert upload.is_file()  # job b still uses it
+    assert client.delete(f"/v1/bakes/{b['id']}").status_code == 204
+    assert not upload.exists()
 
 
 class _Receiver(BaseHTTPRequestHandler):
