@@ -5,6 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from baker import fill
 from baker.fill import fill_all, pad
 from tests.reference.fill_reference import nearest_distance_sq, pad_reference, texels_at_distance_sq
 
@@ -141,6 +142,27 @@ def test_pad_is_the_same_on_one_thread_and_on_all():
     assert one.tobytes() == many.tobytes()
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_pad_parallel_ring_passes_match_the_reference(monkeypatch, seed):
+    """Small rings run on one thread; force the parallel passes on small cases too."""
+    monkeypatch.setattr(fill, "_PARALLEL_RING", 0)
+    rng = np.random.default_rng(50 + seed)
+    values, covered = random_case(rng, 23, 31, 3, [0.02, 0.2][seed % 2])
+    assert_matches_reference(values, covered, 5)
+
+
+def test_pad_parallel_and_serial_ring_passes_agree_bit_for_bit(monkeypatch):
+    rng = np.random.default_rng(6)
+    covered = blob_mask(rng, 301, 257, 30) | (rng.random((301, 257)) < 0.01)
+    values = rng.uniform(0, 1, (301, 257, 4)).astype(np.float32)
+    monkeypatch.setattr(fill, "_PARALLEL_RING", 0)
+    par, par_mask = pad(values, covered, 12)
+    monkeypatch.setattr(fill, "_PARALLEL_RING", 1 << 62)
+    seq, seq_mask = pad(values, covered, 12)
+    np.testing.assert_array_equal(par_mask, seq_mask)
+    assert par.tobytes() == seq.tobytes()
+
+
 def test_pad_inplace_writes_into_the_given_array():
     rng = np.random.default_rng(4)
     values, covered = random_case(rng, 20, 20, 3, 0.2)
@@ -248,6 +270,22 @@ def test_fill_all_on_a_larger_chart_map_matches_brute_force_nearest_distance():
             assert covered[sy, sx]
             d2 = ((ys - y) ** 2 + (xs - x) ** 2).min()
             assert (sy - y) ** 2 + (sx - x) ** 2 == d2
+
+
+def test_fill_all_on_a_wide_map_spanning_several_column_strips():
+    rng = np.random.default_rng(12)
+    h, w = 37, 1300  # the column pass works in strips of 512 columns
+    covered = rng.random((h, w)) < 0.002
+    covered[5, 600] = True
+    values = np.stack(np.mgrid[0:h, 0:w], -1).astype(np.float32)
+    values[~covered] = np.nan
+    out = fill_all(values, covered)
+    ys, xs = np.nonzero(covered)
+    yy, xx = np.mgrid[0:h, 0:w]
+    d2 = ((yy[..., None] - ys) ** 2 + (xx[..., None] - xs) ** 2).min(-1)
+    sy, sx = out[..., 0].astype(int), out[..., 1].astype(int)
+    assert covered[sy, sx].all()
+    np.testing.assert_array_equal((sy - yy) ** 2 + (sx - xx) ** 2, d2)
 
 
 def test_fill_all_empty_and_full_masks_are_unchanged():
