@@ -5,7 +5,7 @@ What it reads:
   walking the node hierarchy and applying each node's `matrix` or TRS; a node transform with a
   negative determinant flips the triangles' winding so faces keep pointing outwards;
 - every mesh primitive of mode 4 (triangles), 5 (strip) or 6 (fan), merged into one Mesh: each
-  triangle keeps its mesh instance (mesh_ids, named after the mesh, else the node) and its
+  triangle keeps its mesh instance (mesh_ids, named after the node, else the mesh) and its
   material (material_ids = the glTF material index; a default material is appended for primitives
   without one); points and lines are skipped and counted in stats["primitives_skipped"];
 - attributes POSITION, NORMAL, TEXCOORD_0, COLOR_0 through accessors with byteStride, normalized
@@ -411,6 +411,9 @@ class _Reader:
         if _is_int(info.get("texCoord", 0)) and info.get("texCoord", 0) != 0:
             self.warn(f"{what} uses TEXCOORD_{info['texCoord']}; meshbake reads only TEXCOORD_0",
                       "textures_other_uv_set")
+        if "KHR_texture_transform" in self.dict_of(info, "extensions", what):
+            self.warn(f"{what} has a KHR_texture_transform, which meshbake does not apply",
+                      "texture_transforms_ignored")
         src = tex.get("source")
         if src is None:
             for ext in self.dict_of(tex, "extensions", f"textures[{t}]").values():
@@ -550,7 +553,7 @@ class _Reader:
 
     def _mesh_name(self, mi: int, node: dict | None) -> str:
         mesh = self.item("meshes", mi, "a node")
-        for name in (mesh.get("name"), node.get("name") if node else None):
+        for name in (node.get("name") if node else None, mesh.get("name")):  # the object name, as DCCs show it
             if isinstance(name, str) and name:
                 return name
         return f"mesh{mi}"
@@ -613,7 +616,7 @@ def load_gltf(path: Path, label: str, *, require_uvs: bool = False) -> Mesh:
     total_tris = 0
     default_material = len(r.array("materials"))
     used_default = False
-    for inst, (mi, world, name) in enumerate(r.instances()):
+    for mi, world, name in r.instances():
         mesh = r.item("meshes", mi, "a node")
         prims = mesh.get("primitives", [])
         if not isinstance(prims, list):
@@ -663,7 +666,7 @@ def load_gltf(path: Path, label: str, *, require_uvs: bool = False) -> Mesh:
                 p = p @ world[:3, :3].T + world[:3, 3]
                 if nrm is not None:
                     nrm = nrm @ normal_m.T
-                have_n = True
+                    have_n = True
             if uv is not None:
                 uv = uv.copy()
                 uv[:, 1] = 1.0 - uv[:, 1]  # glTF's origin is the top left

@@ -581,7 +581,7 @@ def test_gltf_two_primitives_materials_and_uv_flip(tmp_path):
     ]
     mesh = load_mesh(g.glb(tmp_path / "two.glb"))
     assert mesh.triangle_count == 6
-    assert mesh.mesh_ids.tolist() == [0, 0, 0, 1, 1, 1] and mesh.mesh_names == ["two", "two"]
+    assert mesh.mesh_ids.tolist() == [0, 0, 0, 1, 1, 1] and mesh.mesh_names == ["two", "copy"]
     assert mesh.material_ids.tolist() == [1, 0, 2] * 2
     assert [x.name for x in mesh.materials] == ["m0", "m1", "default"]
     m0, m1 = mesh.materials[:2]
@@ -903,6 +903,43 @@ def test_decode_png_rgba_and_grey(tmp_path):
     assert np.array_equal(Texture(path=p).load(), rgba)
     assert np.array_equal(texture_array(rgba[..., :3]), np.dstack([rgba[..., :3], np.full((2, 3), 255, np.uint8)]))
     assert texture_array(None) is None
+
+
+def test_decode_16bit_grey_png_and_jpeg():
+    from PIL import Image
+
+    # 16-bit grey, written by hand: 0x1234 and 0xABCD keep their high bytes
+    raw = b"\x00" + struct.pack(">HH", 0x1234, 0xABCD)
+    ihdr = struct.pack(">IIBBBBB", 2, 1, 16, 0, 0, 0, 0)
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    png16 = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b"")
+    assert decode_image(png16).tolist() == [[[0x12, 0x12, 0x12, 255], [0xAB, 0xAB, 0xAB, 255]]]
+    buf = __import__("io").BytesIO()
+    Image.new("L", (16, 16), 100).save(buf, "JPEG", quality=95)
+    out = decode_image(buf.getvalue())
+    assert out.shape == (16, 16, 4) and np.abs(out[..., :3].astype(int) - 100).max() <= 2 and (out[..., 3] == 255).all()
+
+
+def test_gltf_external_image_is_a_lazy_path(tmp_path):
+    g = triangle_gltf()
+    (tmp_path / "tex dir").mkdir()
+    (tmp_path / "tex dir" / "c.png").write_bytes(png_bytes(np.full((1, 2, 4), 7, np.uint8)))
+    doc = g._doc("t.bin")
+    doc["images"] = [{"uri": "tex%20dir/c.png"}, {"uri": "missing.png"}]
+    doc["textures"] = [{"source": 0}, {"source": 1}]
+    doc["materials"] = [{"pbrMetallicRoughness": {"baseColorTexture": {"index": 0},
+                                                  "metallicRoughnessTexture": {"index": 1}},
+                         "emissiveTexture": {"index": 0}}]
+    doc["meshes"][0]["primitives"][0]["material"] = 0
+    mesh = load_mesh(g.gltf(tmp_path / "t.gltf", doc=doc))
+    mat = mesh.materials[0]
+    assert mat.base_color_texture.path == (tmp_path / "tex dir" / "c.png").resolve()
+    assert mat.emissive_texture is mat.base_color_texture  # one image, one handle
+    assert texture_array(mat.base_color_texture).tolist() == [[[7] * 4, [7] * 4]]
+    assert mat.metallic_roughness_texture is None and mesh.stats["textures_missing"] == 1
 
 
 def test_image_pixel_limit_checked_before_decoding(tmp_path, monkeypatch):
