@@ -52,12 +52,38 @@ def serve(args) -> int:
     return 0
 
 
+def daemon(args) -> int:
+    from baker import daemon as bakerd
+
+    if args.action == "start":
+        info = bakerd.start(idle=args.idle)
+        print(f"bake daemon running: pid {info['pid']}, {info['served']} bakes served")
+    elif args.action == "stop":
+        print("bake daemon stopped" if bakerd.stop() else "no bake daemon is running")
+    else:
+        info = bakerd.status()
+        print(f"bake daemon running: pid {info['pid']}, {info['served']} bakes served" if info
+              else "no bake daemon is running")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["bake"]:
+        from baker.daemon import try_bake  # standard library only: a warm daemon's client stays light
+
+        code = try_bake(argv[1:])
+        if code is not None:
+            return code
     parser = argparse.ArgumentParser(prog="meshbake", description="Bake normal maps and other maps from a "
                                      "high-poly mesh onto a low-poly mesh's UV layout.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     _add_serve(sub)
+    d = sub.add_parser("daemon", help="a warm bake daemon that `meshbake bake` uses when it is running",
+                       description="Start, stop or query the bake daemon: it keeps the kernels warm so each "
+                                   "`meshbake bake` skips about a second of start-up.")
+    d.add_argument("action", choices=["start", "stop", "status"])
+    d.add_argument("--idle", type=float, default=900.0, help="seconds without a bake before it exits")
     bake = sub.add_parser("bake", help="bake maps from the command line", add_help=False)
     # Only a `bake` command line imports the baker's CLI (and builds its options).
     baker_cli = None
@@ -72,6 +98,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "serve":
         return serve(args)
+    if args.command == "daemon":
+        return daemon(args)
     if args.command == "bake":
         return int(baker_cli.run(args) or 0)
     parser.error(f"unknown command {args.command!r}")

@@ -17,7 +17,7 @@ EXIT_CANCELED = 130
 
 def _field_option(parser: argparse.ArgumentParser, name: str, info) -> None:
     flag = "--" + name.replace("_", "-")
-    help_text = info.description or ""
+    help_text = (info.description or "").replace("%", "%%")  # argparse formats help with %
     annotation = info.annotation
     args = [a for a in typing.get_args(annotation) if a is not type(None)]
     literals = [v for a in args for v in typing.get_args(a)] if args and all(
@@ -55,6 +55,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="refuse a bake whose estimated peak memory passes this (e.g. 1500M, 4G; default 1.75G)")
     parser.add_argument("--json", action="store_true", help="print the report as JSON instead of a table")
     parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    parser.add_argument("--no-daemon", action="store_true",
+                        help="bake in this process even when `meshbake daemon start` has a warm daemon running")
 
 
 def settings_from_args(args: argparse.Namespace):
@@ -121,11 +123,11 @@ class _ProgressBar:
         sys.stderr.flush()
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace, cancel=None) -> int:
     """Run a bake from parsed arguments. Returns the exit code."""
     from pydantic import ValidationError
 
-    from .errors import BakeError
+    from .errors import BakeError, Canceled
 
     def fail(message: str) -> int:
         print(f"meshbake: error: {message}", file=sys.stderr)
@@ -140,23 +142,30 @@ def run(args: argparse.Namespace) -> int:
     limit = parse_bytes(args.memory_limit)
     if limit is None:
         return fail(f"--memory-limit: {args.memory_limit!r} is not a size such as 1500M or 4G")
+    threads = None
     try:
         from .pipeline import bake_files
 
         if args.threads:
             import numba
 
+            threads = numba.get_num_threads()  # restored after: a daemon serves the next bake too
             numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
         started = time.perf_counter()
         report, outputs = bake_files(args.low, args.high, args.output, settings, cage=args.cage,
-                                     progress=_ProgressBar(not args.quiet), memory_limit=limit)
+                                     progress=_ProgressBar(not args.quiet), cancel=cancel, memory_limit=limit)
     except BakeError as error:
         return fail(error.detail)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, Canceled):
         print("meshbake: canceled", file=sys.stderr)
         return EXIT_CANCELED
     except OSError as error:  # e.g. the output folder can't be written
         return fail(f"{error.strerror or error}: {error.filename or args.output}")
+    finally:
+        if threads is not None:
+            import numba
+
+            numba.set_num_threads(threads)
     if args.json:
         print(json.dumps(report, indent=2))
     elif not args.quiet:
@@ -168,11 +177,11 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, cancel=None) -> int:
     parser = argparse.ArgumentParser(prog="meshbake bake", description="Bake maps from a high-poly mesh onto a "
                                      "low-poly mesh's UV layout.")
     add_arguments(parser)
-    return run(parser.parse_args(argv))
+    return run(parser.parse_args(argv), cancel=cancel)
 
 
 if __name__ == "__main__":

@@ -11,6 +11,8 @@ REFERENCE = SHARED / "reference"
 
 # Kernels compiled by tests land in the repo's cache, not the user's.
 os.environ.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".numba-cache"))
+# A developer's running bake daemon must not serve the tests' CLI runs; the daemon's own test turns it on.
+os.environ["MESHBAKE_DAEMON"] = "0"
 
 
 def require_service(name: str, available: bool, why: str) -> None:

@@ -106,3 +106,14 @@ def test_memory_limit_refuses_a_bake_that_cannot_fit(tmp_path, meshes):
                  "--memory-limit", "200M")
     assert_bad_input(r, "memory limit")
     assert not (tmp_path / "o" / "normal.png").exists()
+
+
+def test_help_lists_every_setting_with_its_description():
+    from baker.settings import BakeSettings
+
+    r = subprocess.run([*CMD, "--help"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    text = " ".join(r.stdout.split())
+    for name, info in BakeSettings.model_fields.items():
+        assert "--" + name.replace("_", "-") in text
+    assert "2% of the low mesh" in text

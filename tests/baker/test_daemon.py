@@ -1,0 +1,40 @@
+"""The warm bake daemon gives the same files and exit codes as an in-process bake."""
+import os
+import subprocess
+import sys
+
+import pytest
+
+CMD = [sys.executable, "-c", "import sys; from api.cli import main; sys.exit(main())"]
+
+
+@pytest.fixture
+def env(tmp_path):
+    env = dict(os.environ, XDG_RUNTIME_DIR=str(tmp_path / "run"), MESHBAKE_DAEMON="1")
+    yield env
+    subprocess.run([*CMD, "daemon", "stop"], env=env, capture_output=True, timeout=60)
+
+
+def run(env, *args):
+    return subprocess.run([*CMD, *map(str, args)], env=env, capture_output=True, text=True, timeout=300)
+
+
+def test_daemon_bakes_the_same_files_and_reports_errors(env, meshes, tmp_path):
+    spot = meshes / "spot"
+    assert "no bake daemon" in run(env, "daemon", "status").stdout
+    started = run(env, "daemon", "start", "--idle", "120")
+    assert started.returncode == 0 and "running" in started.stdout, started.stderr
+    args = [spot / "spot_low.obj", spot / "spot_high.obj", "--size", "128", "--front", "0.06", "--back", "0.06"]
+    warm = run(env, "bake", *args, "-o", tmp_path / "warm")
+    cold = run(env, "bake", *args, "-o", tmp_path / "cold", "--no-daemon")
+    assert warm.returncode == 0 and cold.returncode == 0, warm.stderr + cold.stderr
+    assert (tmp_path / "warm" / "normal.png").read_bytes() == (tmp_path / "cold" / "normal.png").read_bytes()
+    assert "1 bakes served" in run(env, "daemon", "status").stdout  # the --no-daemon bake did not use it
+    bad = run(env, "bake", spot / "spot_low.obj", tmp_path / "missing.obj", "-o", tmp_path / "bad")
+    assert bad.returncode == 2 and "missing.obj" in bad.stderr and "Traceback" not in bad.stderr
+    relative = run(env, "bake", "spot_low.obj", "spot_high.obj", "-o", tmp_path / "rel", "--size", "32")
+    assert relative.returncode == 2  # relative paths resolve against the client's folder, not the daemon's
+    inside = subprocess.run([*CMD, "bake", "spot_low.obj", "spot_high.obj", "-o", str(tmp_path / "rel"),
+                             "--size", "32"], env=env, cwd=spot, capture_output=True, text=True, timeout=300)
+    assert inside.returncode == 0, inside.stderr
+    assert run(env, "daemon", "stop").stdout.strip() == "bake daemon stopped"
