@@ -11,12 +11,16 @@ How it stays fast and race-free:
 * Only the band is touched. Ring 1 is found with one vectorised pass over the image; every later ring
   is built from the previous ring's texel lists, kept per row (sorted columns): row y's candidates
   are the empty texels within one column of a ring-k texel in rows y-1..y+1. Each ring costs time in
-  proportion to its size, and its prange runs only over the rows between the ring's first and last.
-* Each ring is two parallel passes over rows. Pass 1 writes the ring's labels, each row its own.
-  Pass 2 reads labels and the values of texels filled before the ring (never written in this ring),
-  writes the ring's values (row y writes only row y) and row y's list of next-ring texels. No texel is
-  both read and written in one pass and no two threads write the same texel, so the result is the
-  same, bit for bit, on any number of threads; the sums run in a fixed neighbour order in float64.
+  proportion to its size, and its loops run only over the rows between the ring's first and last.
+* Each ring is two passes over rows. Pass 1 writes the ring's labels, each row its own. Pass 2 reads
+  labels and the values of texels filled before the ring (never written in this ring), writes the
+  ring's values (row y writes only row y) and row y's list of next-ring texels. No texel is both read
+  and written in one pass and no two threads write the same texel, so the result is the same, bit
+  for bit, on any number of threads; the sums run in a fixed neighbour order in float64. A ring of
+  at least ``_PARALLEL_RING`` texels runs its passes as prange over rows; a smaller one (most rings:
+  tens of thousands of texels even at 4096²) runs on the calling thread, because waking the other
+  thread twice per ring costs more than the work on a busy machine.
+* Memory beyond the output: one label byte per texel (uint16 past 254 rings) and the ring lists.
 
 ``fill_all`` gives every empty texel the value of its nearest covered texel, nearest by Euclidean
 distance between texel centres, found by an exact separable distance transform (Meijster, Roerdink

@@ -126,6 +126,17 @@ def test_huge_padding_fills_everything_reachable_and_matches_the_reference():
     assert filled.all()
 
 
+def test_more_than_254_rings_use_wider_labels_and_still_match():
+    rng = np.random.default_rng(13)
+    values, covered = random_case(rng, 3, 400, 2, 0.0)
+    covered[1, 0] = True
+    values[1, 0] = (0.25, 0.75)
+    out, filled = assert_matches_reference(values, covered, 1000)
+    assert filled.all() and (out == np.float32([0.25, 0.75])).all()
+    out, filled = assert_matches_reference(values, covered, 300)
+    assert filled[:, :301].all() and not filled[:, 301:].any()
+
+
 def test_pad_is_the_same_on_one_thread_and_on_all():
     rng = np.random.default_rng(3)
     h, w = 257, 263
