@@ -216,6 +216,22 @@ def test_spot_texture_embedded_equals_png(meshes):
     assert np.isclose(glb.materials[0].roughness, 0.9036020036098448)
 
 
+@pytest.mark.parametrize("ext", ["ply", "stl", "off"])
+def test_other_formats_through_trimesh(meshes, tmp_path, ext):
+    import trimesh
+
+    src = trimesh.load(meshes / "spot" / "spot_low.obj", process=False)
+    path = tmp_path / f"low.{ext}"
+    src.export(path)
+    ours = load_mesh(path)
+    obj = load_mesh(meshes / "spot" / "spot_low.obj")
+    assert ours.stats["format"] == ext and ours.triangle_count == 1664
+    assert np.allclose(canonical(ours.corner_positions()), canonical(obj.corner_positions()), atol=1e-6)
+    assert len(ours.positions) == len(obj.positions) == 834  # STL's unshared corners welded
+    (tmp_path / f"bad.{ext}").write_bytes(b"\x00garbage" * 3)
+    check_error(tmp_path / f"bad.{ext}")
+
+
 def test_icosphere_smooth_normals_are_radial(meshes):
     m = load_mesh(meshes / "sphere" / "icosphere5_smart_uv.obj", require_uvs=True)
     p = m.corner_positions()
