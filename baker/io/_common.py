@@ -11,8 +11,8 @@ import numpy as np
 from baker.errors import MeshError
 from baker.mesh import Material, Mesh, smooth_normals
 
-# A triangle whose doubled area is below this fraction of its longest edge squared has zero area
-# up to float64 rounding (it catches exactly collinear corners, not merely thin triangles).
+# A triangle whose corner-0 angle has a sine below this has zero area up to float64 rounding
+# (exactly collinear corners, repeated corners), not merely a thin triangle.
 ZERO_AREA_REL = 1e-12
 
 
@@ -88,19 +88,15 @@ def finish(
     if triangles.min() < 0 or triangles.max() >= len(positions):  # readers check; this is a backstop
         raise MeshError(f"{label}: a triangle refers to a vertex that does not exist")
 
-    # degenerate triangles: repeated indices, or zero area
-    t0, t1, t2 = triangles[:, 0], triangles[:, 1], triangles[:, 2]
-    repeated = (t0 == t1) | (t1 == t2) | (t0 == t2)
+    # degenerate triangles: zero area, which includes repeated indices (a zero-length edge)
     P = np.take(positions, triangles, axis=0)  # np.take gathers rows ~3x faster than fancy indexing
     e1 = P[:, 1] - P[:, 0]
     e2 = P[:, 2] - P[:, 0]
-    e3 = e2 - e1
     del P
     n = cross(e1, e2)
-    longest = np.maximum(np.maximum(rowdot(e1, e1), rowdot(e2, e2)), rowdot(e3, e3))
-    del e1, e2, e3
-    zero = rowdot(n, n) <= (ZERO_AREA_REL * longest) ** 2
-    drop = repeated | zero
+    # |n| = |e1| |e2| sin(angle at corner 0): zero up to rounding means the corners are collinear
+    drop = rowdot(n, n) <= ZERO_AREA_REL**2 * (rowdot(e1, e1) * rowdot(e2, e2))
+    del e1, e2
     dropped = int(drop.sum())
     stats["degenerate_dropped"] = dropped
     if dropped:
