@@ -28,6 +28,32 @@ class ServiceConfig(BaseSettings):
     database_url: str | None = Field(
         None, description="SQLAlchemy URL of the job store. Default: SQLite at DATA/meshbake.db."
     )
+    storage: str | None = Field(
+        None, description="Where uploads and results go: a folder (shared between machines in distributed mode) "
+                          "or s3://bucket/prefix. Default: DATA."
+    )
+    s3_endpoint_url: str | None = Field(
+        None, description="Endpoint of an S3-compatible store (MinIO: http://minio:9000). Default: AWS S3."
+    )
+    s3_region: str | None = Field(None, description="Region of the S3 bucket. Default: boto3's own configuration.")
+
+    # Distributed mode.
+    queue: str | None = Field(
+        None, description="redis://… runs jobs through Dramatiq on that Redis (distributed mode: `meshbake worker` "
+                          "bakes, `meshbake serve` runs the API alone). Default: embedded worker pool."
+    )
+    queue_name: str = Field("meshbake-bakes", pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$",
+                            description="Dramatiq queue of the bake messages.")
+    queue_namespace: str = Field("meshbake", pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$",
+                                 description="Prefix of every Redis key the queue uses.")
+    reconcile_interval: float = Field(
+        5.0, gt=0, description="Seconds between passes of the reconciler, which re-queues jobs whose lease ran out "
+                               "and re-sends the messages of queued jobs that the broker lost."
+    )
+    retry_backoff: float = Field(
+        5.0, gt=0, description="Seconds before the first retry of a job that failed on the infrastructure (storage "
+                               "unreachable); doubles after each."
+    )
 
     # Serving.
     host: str = Field("127.0.0.1", description="Address the HTTP server listens on.")
@@ -79,6 +105,24 @@ class ServiceConfig(BaseSettings):
         if isinstance(value, str):
             value = value.split(",")
         return [k.strip() for k in value if k and k.strip()]
+
+    @field_validator("database_url", "storage", "queue", "s3_endpoint_url", "s3_region", mode="before")
+    @classmethod
+    def _empty_is_unset(cls, value):
+        # Compose files pass `VAR: ${VAR:-}`: an empty value means the default.
+        return None if isinstance(value, str) and not value.strip() else value
+
+    @field_validator("queue")
+    @classmethod
+    def _check_queue(cls, value):
+        if value is not None and not value.startswith(("redis://", "rediss://", "unix://")):
+            raise ValueError("must be a Redis URL (redis://host:port/db), or unset for the embedded worker pool")
+        return value
+
+    @property
+    def distributed(self) -> bool:
+        """Jobs go through Dramatiq and are baked by `meshbake worker` processes."""
+        return self.queue is not None
 
     @property
     def resolved_database_url(self) -> str:

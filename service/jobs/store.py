@@ -57,6 +57,12 @@ def lost_problem(detail: str) -> dict:
     return {"type": "urn:meshbake:problem:worker-lost", "title": "Worker lost", "status": 500, "detail": detail}
 
 
+def infrastructure_problem(detail: str) -> dict:
+    """A job given up on after failures that were not its input's fault (storage unreachable, …)."""
+    return {"type": "urn:meshbake:problem:infrastructure", "title": "Infrastructure failure", "status": 503,
+            "detail": detail}
+
+
 class JobStore:
     def __init__(self, engine: Engine, *, retention_seconds: float = 7 * 86400):
         self.engine = engine
@@ -66,7 +72,10 @@ class JobStore:
 
     # ----------------------------------------------------------------- plumbing
     def create_schema(self) -> None:
-        Base.metadata.create_all(self.engine)
+        """Bring the database to the newest migration (Alembic; see service/migrations)."""
+        from ..migrations import upgrade
+
+        upgrade(self.engine)
 
     def ping(self) -> bool:
         with self.engine.connect() as conn:
@@ -226,6 +235,27 @@ class JobStore:
                            fraction=job.progress_fraction, detail={"attempt": job.attempts}))
             return job
 
+    def claim_job(self, job_id: str, worker_id: str, lease_seconds: float, pid: int | None = None) -> Job | None:
+        """Take one given job, if it is queued (the distributed worker's claim: its message names the job).
+        None when it is not queued: running elsewhere, finished, canceled or deleted; the message is then a
+        duplicate and is dropped."""
+        now = utcnow()
+        with self._write() as s:
+            stmt = (
+                update(Job)
+                .where(Job.id == job_id, Job.status == QUEUED, Job.cancel_requested_at.is_(None))
+                .values(status=RUNNING, lease_owner=worker_id, lease_expires_at=now + timedelta(seconds=lease_seconds),
+                        worker_pid=pid, attempts=Job.attempts + 1, updated_at=now,
+                        started_at=func.coalesce(Job.started_at, now))
+                .execution_options(synchronize_session=False)
+            )
+            if not s.execute(stmt).rowcount:
+                return None
+            job = s.scalars(select(Job).where(Job.id == job_id)).one()
+            s.add(JobEvent(job_id=job_id, at=now, kind="status", status=RUNNING, stage=job.progress_stage,
+                           fraction=job.progress_fraction, detail={"attempt": job.attempts}))
+            return job
+
     def heartbeat(self, job_id: str, worker_id: str, lease_seconds: float) -> tuple[bool, bool]:
         """Renew the lease. Returns (still ours, cancel requested)."""
         now = utcnow()
@@ -317,7 +347,18 @@ class JobStore:
             self._transition(s, job, QUEUED, now, reason="service shutting down")
             return True
 
-    def _lose(self, s: Session, job: Job, reason: str, max_attempts: int, now: datetime) -> str:
+    def retry_later(self, job_id: str, worker_id: str, reason: str, max_attempts: int) -> str | None:
+        """The bake in hand failed on the infrastructure (storage unreachable): queued again while tries are
+        left, else failed with every reason. Returns the new status, or None when the job is no longer ours."""
+        now = utcnow()
+        with self._write() as s:
+            job = self._owned_running(s, job_id, worker_id)
+            if job is None:
+                return None
+            return self._lose(s, job, reason, max_attempts, now, make_problem=infrastructure_problem)
+
+    def _lose(self, s: Session, job: Job, reason: str, max_attempts: int, now: datetime,
+              make_problem=lost_problem) -> str:
         """A running job whose worker is gone: queue it again, or fail it when its tries are spent."""
         job.failures = [*(job.failures or []), {"attempt": job.attempts, "reason": reason, "at": now.isoformat()}]
         if job.cancel_requested_at is not None:
@@ -325,7 +366,7 @@ class JobStore:
             return CANCELED
         if job.attempts >= max_attempts:
             detail = give_up_reason([f["reason"] for f in job.failures])
-            job.error = lost_problem(detail)
+            job.error = make_problem(detail)
             self._transition(s, job, FAILED, now, reason=detail)
             return FAILED
         job.lease_owner = job.lease_expires_at = None
@@ -352,6 +393,21 @@ class JobStore:
             jobs = s.scalars(q).all()
             return [(job.id, self._lose(s, job, f"lease expired (worker {job.lease_owner} stopped heartbeating)",
                                         max_attempts, now)) for job in jobs]
+
+    def queued_since_before(self, cutoff: datetime, limit: int = 10000) -> list[str]:
+        """Queued jobs (no cancel asked) that became queued before cutoff, oldest first: the reconciler checks
+        that the broker holds a message for each."""
+        with self._read() as s:
+            return list(s.scalars(select(Job.id).where(Job.status == QUEUED, Job.cancel_requested_at.is_(None),
+                                                       Job.updated_at < cutoff).order_by(Job.seq).limit(limit)))
+
+    def touch_queued(self, job_id: str) -> bool:
+        """Mark a queued job as just sent again (its updated_at), so the reconciler leaves it a grace period.
+        False when it is no longer queued."""
+        now = utcnow()
+        with self._write() as s:
+            return bool(s.execute(update(Job).where(Job.id == job_id, Job.status == QUEUED).values(updated_at=now)
+                                  .execution_options(synchronize_session=False)).rowcount)
 
     # ----------------------------------------------------------------- cancel and delete
     def request_cancel(self, job_id: str, owner: str | None = None) -> Job | None:

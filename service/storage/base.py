@@ -12,6 +12,11 @@ class InvalidKey(ValueError):
     pass
 
 
+class StorageUnavailable(OSError):
+    """The store did not answer (connection refused, timeout, a 5xx or throttling): the infrastructure's fault,
+    not the input's, so a job that meets it is retried."""
+
+
 def validate_key(key: str) -> str:
     if not isinstance(key, str) or not key or len(key) > 1024:
         raise InvalidKey(f"invalid storage key {key!r}")

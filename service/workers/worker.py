@@ -41,6 +41,10 @@ class WorkerSpec:
     zip_max_ratio: float
     zip_max_members: int
     retention_seconds: float
+    storage: str | None = None  # MESHBAKE_STORAGE (None: the data folder), and how to reach an S3 bucket
+    s3_endpoint_url: str | None = None
+    s3_region: str | None = None
+    max_attempts: int = 3  # tries of a job whose storage did not answer
 
 
 def _die_with_parent(parent_pid: int) -> None:
@@ -134,11 +138,11 @@ def worker_main(spec: WorkerSpec, ready) -> None:
 
     from ..db import make_engine
     from ..jobs.store import JobStore
-    from ..storage import LocalStorage
+    from ..storage import make_storage
     from ..uploads.archive import ZipLimits
 
     store = JobStore(make_engine(spec.database_url), retention_seconds=spec.retention_seconds)
-    storage = LocalStorage(spec.data)
+    storage = make_storage(spec)
     zip_limits = ZipLimits(spec.zip_max_total, spec.zip_max_ratio, spec.zip_max_members)
     hook = _test_hook()
     warm = True
@@ -162,6 +166,7 @@ def run_job(spec: WorkerSpec, store, storage, zip_limits, job, shutdown, hook, p
 
     from ..jobs.service import result_prefix
     from ..problems import problem, problem_from_error
+    from ..storage import StorageUnavailable
     from ..uploads.ingest import materialize
 
     log.info("job %s: attempt %d", job.id, job.attempts)
@@ -203,6 +208,11 @@ def run_job(spec: WorkerSpec, store, storage, zip_limits, job, shutdown, hook, p
             store.canceled(job.id, spec.worker_id)
             log.info("job %s: canceled", job.id)
         return
+    except StorageUnavailable as exc:  # the infrastructure's fault, not the input's: queued again while tries are left
+        reason = f"storage unreachable ({exc})"
+        status = store.retry_later(job.id, spec.worker_id, reason, spec.max_attempts)
+        log.warning("job %s: %s; now %s", job.id, reason, status)
+        return
     except Exception as exc:
         found = problem_from_error(exc)
         if found is None:
@@ -213,7 +223,13 @@ def run_job(spec: WorkerSpec, store, storage, zip_limits, job, shutdown, hook, p
         log.info("job %s: failed: %s", job.id, found["detail"])
         return
     else:
-        files = _publish(storage, result_prefix(job.result_key), outdir, outputs)
+        try:
+            files = _publish(storage, result_prefix(job.result_key), outdir, outputs)
+        except StorageUnavailable as exc:
+            reason = f"storage unreachable ({exc})"
+            log.warning("job %s: %s; now %s", job.id, reason,
+                        store.retry_later(job.id, spec.worker_id, reason, spec.max_attempts))
+            return
         report = {**(report or {}), "cache_hit": False, "service_seconds": round(seconds, 3)}
         if store.succeed(job.id, spec.worker_id, report=report, outputs=files):
             log.info("job %s: succeeded in %.2f s", job.id, seconds)
@@ -225,7 +241,9 @@ def run_job(spec: WorkerSpec, store, storage, zip_limits, job, shutdown, hook, p
 
 
 def _publish(storage, prefix: str, outdir: Path, outputs) -> list[dict]:
-    """Store every output under the result key, report.json last: its presence marks a whole result."""
+    """Store every output under the result key, report.json last: its presence marks a whole result. The key is
+    the content hash of the inputs and settings and each write is atomic, so a duplicate run (a message run twice,
+    a stale worker finishing late) rewrites the same objects, and a reader never sees half of one."""
     sources = {Path(o.path).name: (o.map, o.format, Path(o.path)) for o in outputs}
     if "report.json" not in sources and (outdir / "report.json").is_file():
         sources["report.json"] = ("report", "json", outdir / "report.json")
