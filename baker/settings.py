@@ -28,11 +28,18 @@ def _parse_size(value) -> tuple[int, int]:
     if isinstance(value, int):
         return value, value
     if isinstance(value, (list, tuple)) and len(value) == 2:
-        return int(value[0]), int(value[1])
+        def side(v):
+            if isinstance(v, int) and not isinstance(v, bool):
+                return v
+            if isinstance(v, str) and v.strip().isascii() and v.strip().isdigit():
+                return int(v)
+            raise ValueError(f"size must be N or WxH, not {value!r}")
+
+        return side(value[0]), side(value[1])
     if isinstance(value, str):
         text = value.strip().lower()
         parts = text.split("x")
-        if len(parts) in (1, 2) and all(p.isdigit() for p in parts):
+        if len(parts) in (1, 2) and all(p.isascii() and p.isdigit() for p in parts):
             w = int(parts[0])
             return (w, int(parts[1])) if len(parts) == 2 else (w, w)
     raise ValueError(f"size must be N or WxH, not {value!r}")
@@ -41,7 +48,8 @@ def _parse_size(value) -> tuple[int, int]:
 class BakeSettings(BaseModel):
     """Everything that decides a bake's output. Two equal settings give byte-identical maps."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # Every number is finite: an infinite distance bakes nonsense and cannot be written as JSON.
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     size: tuple[int, int] = Field(
         (1024, 1024), description="Map size in texels: N for N×N, or WxH (each 1 to 16384)."
@@ -108,6 +116,8 @@ class BakeSettings(BaseModel):
     def _maps(cls, value):
         if isinstance(value, str):
             value = [m for m in value.replace(" ", "").split(",") if m]
+        if not isinstance(value, (list, tuple)) or not all(isinstance(m, str) for m in value):
+            raise ValueError("maps must be a list of map names or a comma-separated string of them")
         names = list(dict.fromkeys(value))  # keep order, drop repeats
         if not names:
             raise ValueError("maps must name at least one map")
