@@ -175,7 +175,7 @@ def _advance(ix, iy, iz, tnx, tny, tnz, exit_t, sx, sy, sz, tdx, tdy, tdz, dims)
     return ix, iy, iz, tnx, tny, tnz, entry
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always", error_model="numpy")
 def cast_first(grid, ox, oy, oz, dx, dy, dz, tmax, nx, ny, nz, skip_back):
     """First hit along o + t·d, t in [0, tmax]. Returns (t, triangle or -1, b1, b2)."""
     origin, cell, dims, offsets, tri_index, records = grid
@@ -193,7 +193,7 @@ def cast_first(grid, ox, oy, oz, dx, dy, dz, tmax, nx, ny, nz, skip_back):
     return best_t, best_tri, b1, b2
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always", error_model="numpy")
 def cast_nearest(grid, px, py, pz, nx, ny, nz, front, back, skip_back):
     """Nearest hit to p along the line p + s·n, s in [−back, front]. Returns (signed s, triangle or -1, b1, b2)."""
     origin, cell, dims, offsets, tri_index, records = grid
@@ -230,7 +230,7 @@ def cast_nearest(grid, px, py, pz, nx, ny, nz, front, back, skip_back):
     return sign * best_t, best_tri, b1, b2
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always", error_model="numpy")
 def cast_line(grid, rule, px, py, pz, nx, ny, nz, front, back, skip_back):
     """One sample's cast by rule (0 outside-in, 1 nearest). Returns (signed distance along n from p, tri, b1, b2).
 
