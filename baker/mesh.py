@@ -77,22 +77,10 @@ def smooth_normals(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
 
     Corners are grouped by position index, so split UVs do not split the normal. Returns (T, 3, 3) float32.
     """
-    p = positions[triangles].astype(np.float64)
-    fn = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-    length = np.linalg.norm(fn, axis=1, keepdims=True)
-    fn = np.divide(fn, length, out=np.zeros_like(fn), where=length > 0)
-    vertex = np.zeros((len(positions), 3))
-    for c in range(3):
-        a = p[:, (c + 1) % 3] - p[:, c]
-        b = p[:, (c + 2) % 3] - p[:, c]
-        la = np.linalg.norm(a, axis=1)
-        lb = np.linalg.norm(b, axis=1)
-        denom = la * lb
-        cos = np.divide((a * b).sum(1), denom, out=np.ones_like(denom), where=denom > 0)
-        angle = np.arccos(np.clip(cos, -1.0, 1.0))
-        w = fn * angle[:, None]
-        for axis in range(3):  # bincount is an order of magnitude faster than np.add.at
-            vertex[:, axis] += np.bincount(triangles[:, c], w[:, axis], minlength=len(positions))
-    length = np.linalg.norm(vertex, axis=1, keepdims=True)
-    vertex = np.divide(vertex, length, out=np.zeros_like(vertex), where=length > 0)
-    return vertex[triangles].astype(np.float32)
+    positions = np.ascontiguousarray(positions, np.float64)
+    triangles = np.ascontiguousarray(triangles, np.int64)
+    if len(triangles) and not (0 <= triangles.min() and triangles.max() < len(positions)):
+        raise ValueError("triangle indices out of range")
+    from ._mesh_kernels import smooth_normals_kernel
+
+    return smooth_normals_kernel(positions, triangles)

@@ -1,0 +1,31 @@
+"""Smooth normals against Blender's, and against the closed form of a sphere."""
+import numpy as np
+import pytest
+
+from baker.io import load_mesh
+from baker.mesh import smooth_normals
+
+
+@pytest.mark.parametrize("name", ["spot_low", "spot_high"])
+def test_smooth_normals_match_blenders(meshes, reference, name):
+    mesh = load_mesh(meshes / "spot" / f"{name}.obj")
+    ref = np.load(reference / "spot" / f"{name}_mikktspace.npz")
+    ours = smooth_normals(mesh.positions, mesh.triangles).reshape(-1, 3).astype(np.float64)
+    theirs = ref["corner_normal"][ref["triangle_corners"].ravel()].astype(np.float64)
+    angle = np.degrees(np.arctan2(np.linalg.norm(np.cross(ours, theirs), axis=1), (ours * theirs).sum(1)))
+    assert angle.max() < 0.01, angle.max()
+
+
+def test_smooth_normals_of_an_icosphere_are_radial():
+    import trimesh
+
+    ico = trimesh.creation.icosphere(subdivisions=4)
+    n = smooth_normals(ico.vertices, ico.faces)
+    radial = ico.vertices[ico.faces] / np.linalg.norm(ico.vertices[ico.faces], axis=2, keepdims=True)
+    assert np.abs(n - radial).max() < 1e-3
+    assert np.allclose(np.linalg.norm(n, axis=2), 1, atol=1e-6)
+
+
+def test_out_of_range_indices_are_refused():
+    with pytest.raises(ValueError):
+        smooth_normals(np.zeros((3, 3)), np.array([[0, 1, 3]]))
