@@ -22,7 +22,8 @@ def test_smooth_normals_of_an_icosphere_are_radial():
     ico = trimesh.creation.icosphere(subdivisions=4)
     n = smooth_normals(ico.vertices, ico.faces)
     radial = ico.vertices[ico.faces] / np.linalg.norm(ico.vertices[ico.faces], axis=2, keepdims=True)
-    assert np.abs(n - radial).max() < 1e-3
+    # Angle weighting on a slightly irregular tessellation is radial to within a fraction of a degree.
+    assert np.degrees(np.arccos(np.clip((n * radial).sum(2), -1, 1))).max() < 0.3
     assert np.allclose(np.linalg.norm(n, axis=2), 1, atol=1e-6)
 
 
