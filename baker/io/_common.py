@@ -52,6 +52,71 @@ def weld(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.take(q, first[by_first], axis=0), remap
 
 
+MAX_COPIES = 8  # exact copies of one face that are kept as they are
+_K1, _K2, _K3 = np.uint64(0x9E3779B97F4A7C15), np.uint64(0xC2B2AE3D27D4EB4F), np.uint64(0x165667B19E3779F9)
+
+
+def duplicates(triangles: np.ndarray, candidates: np.ndarray, corners=(), faces=()) -> np.ndarray | None:
+    """Which triangles are copies, past the first, of a face listed more than MAX_COPIES times among `candidates`
+    (a mask). A copy has the same three vertex indices in the same
+    cyclic order, with the same per-corner values in `corners` ((T, 3, k) arrays or None: UVs, normals, colours)
+    and the same per-triangle values in `faces` ((T,) arrays or None: part, material). A copy with the opposite
+    winding, other UVs or another material is another face. None when there are none.
+
+    A million copies of one triangle are a 14 MB OBJ that the voxel grid lists a million times in every voxel the
+    triangle touches: the bake would run for hours. Keys are a hash of the canonical rotation; equal keys are
+    confirmed on the indices and the corner values, so a collision can only keep a duplicate, never drop a face.
+    """
+    idx = np.flatnonzero(candidates)
+    if len(idx) < 2:
+        return None
+    a, b, c = (triangles[idx, k].astype(np.int64) for k in range(3))
+    lead_a = (a <= b) & (a <= c)  # rotate so that the smallest index leads; the winding is kept
+    lead_b = ~lead_a & (b <= c)
+    t = np.empty((len(idx), 3), np.int64)
+    t[:, 0] = np.where(lead_a, a, np.where(lead_b, b, c))
+    t[:, 1] = np.where(lead_a, b, np.where(lead_b, c, a))
+    t[:, 2] = np.where(lead_a, c, np.where(lead_b, a, b))
+    shift = np.where(lead_a, 0, np.where(lead_b, 1, 2))
+    del a, b, c, lead_a, lead_b
+    u = t.view(np.uint64)
+    key = u[:, 0] * _K1 ^ u[:, 1] * _K2 ^ u[:, 2] * _K3  # wraps modulo 2**64
+    order = np.argsort(key)
+    ks = key[order]
+    pos = np.flatnonzero(ks[1:] == ks[:-1])
+    if len(pos) == 0:
+        return None
+    i, j = order[pos], order[pos + 1]
+    equal = (t[i] == t[j]).all(axis=1)  # the same key and the same triangle
+    turn = np.arange(3)
+    for values in corners:
+        if values is None:
+            continue
+        vi = values[idx[i][:, None], (shift[i][:, None] + turn) % 3]
+        vj = values[idx[j][:, None], (shift[j][:, None] + turn) % 3]
+        with np.errstate(invalid="ignore"):
+            equal &= ((vi == vj) | (np.isnan(vi) & np.isnan(vj))).reshape(len(pos), -1).all(axis=1)
+    for values in faces:
+        if values is not None:
+            equal &= values[idx[i]] == values[idx[j]]
+    pos = pos[equal]
+    if len(pos) == 0:
+        return None
+    # runs of one face in the sorted order: of a face listed more than MAX_COPIES times, keep the copy that comes
+    # first in the file and drop the others (a face doubled by an exporter is left alone)
+    cont = np.zeros(len(order), bool)
+    cont[pos + 1] = True
+    run = np.cumsum(~cont) - 1
+    starts = np.flatnonzero(~cont)
+    many = np.diff(np.r_[starts, len(order)]) > MAX_COPIES
+    if not many.any():
+        return None
+    keep = np.minimum.reduceat(order, starts)[run]
+    out = np.zeros(len(triangles), bool)
+    out[idx[order[(order != keep) & many[run]]]] = True
+    return out
+
+
 def finish(
     label: str,
     *,
@@ -103,6 +168,14 @@ def finish(
         warnings_.append(f"{dropped:,} degenerate triangles (zero area or repeated vertices) dropped")
         if dropped == len(triangles):
             raise MeshError(f"{label}: all {dropped:,} triangles are degenerate (zero area); nothing to bake")
+    dup = duplicates(triangles, ~drop, (corner_uvs, corner_normals, corner_colors), (mesh_ids, material_ids))
+    duplicated = int(dup.sum()) if dup is not None else 0
+    stats["duplicates_dropped"] = duplicated
+    if duplicated:
+        warnings_.append(f"{duplicated:,} duplicate triangles dropped (faces listed more than {MAX_COPIES} times "
+                         "over, the same vertices in the same order)")
+        drop |= dup
+    if dropped or duplicated:
         keep = ~drop
         triangles = triangles[keep]
         n = n[keep]

@@ -44,6 +44,7 @@ from baker.mesh import Material, Mesh
 MAX_DATA_URI_BYTES = 256 * 1024 * 1024  # decoded bytes of one data: URI
 MAX_NODE_VISITS = 1_000_000  # node instances in one scene walk (a DAG can multiply them)
 MAX_TRIANGLES = 100_000_000  # triangles a scene may expand to through instancing
+MAX_INSTANCES = 100_000  # mesh instances one scene may draw (each costs a transform and a weld)
 
 _GLB_MAGIC = b"glTF"
 _CHUNK_JSON = 0x4E4F534A
@@ -541,6 +542,9 @@ class _Reader:
             if node.get("mesh") is not None:
                 mi = node["mesh"]
                 self.item("meshes", mi, f"nodes[{j}]")
+                if len(out) >= MAX_INSTANCES:
+                    raise self.err(f"the scene draws more than {MAX_INSTANCES:,} mesh instances (nodes sharing "
+                                   "meshes); merge them before baking")
                 out.append((mi, world, self._mesh_name(mi, node)))
             kids = node.get("children", [])
             if not isinstance(kids, list):
