@@ -4,6 +4,7 @@ only refuses what can be told cheaply, with a message that says what is wrong.""
 from __future__ import annotations
 
 import json
+import re
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -13,6 +14,29 @@ from baker.errors import MeshError
 
 GLB_MAGIC = b"glTF"
 _JSON_CHUNK, _BIN_CHUNK = 0x4E4F534A, 0x004E4942
+MAX_NODE_VISITS = 1_000_000  # as baker.io.gltf: nodes one scene walk may visit
+_SCHEME = re.compile(r"^[A-Za-z][A-Za-z0-9+.\-]*:")
+_DRIVE = re.compile(r"^[A-Za-z]:")
+
+
+def escape(folder: Path, ref: str) -> str | None:
+    """Why a file reference (a glTF URI, an MTL name) is not read, or None when it names a path inside folder.
+    Decided from the text alone, so nothing outside the folder is ever looked at."""
+    if not isinstance(ref, str) or not ref:
+        return "it is empty or not text"
+    if _SCHEME.match(ref) and not _DRIVE.match(ref):
+        return f"its scheme {ref.split(':', 1)[0]!r} is not read (only relative paths inside the upload)"
+    rel = unquote(ref.split("?", 1)[0].split("#", 1)[0]).replace("\\", "/")
+    if "\x00" in rel or _SCHEME.match(rel) and not _DRIVE.match(rel):
+        return "it is not a plain relative path"
+    if rel.startswith("/") or _DRIVE.match(rel):
+        return "it is an absolute path (only paths inside the upload are read)"
+    if ".." in rel.split("/"):
+        return "it leaves the upload's folder ('..')"
+    root = folder.resolve()
+    if not (root / rel).resolve().is_relative_to(root):
+        return "it resolves outside the upload's folder"
+    return None
 
 
 @dataclass
@@ -58,7 +82,10 @@ def inspect_obj(role: str, path: Path) -> MeshInfo:
         raise MeshError(f"{role}: {path.name} has {vertices} vertices but no faces ('f' lines)", field=role)
     info = MeshInfo("obj", triangles, uvs > 0)
     for lib in mtllibs:
-        if not (path.parent / lib).is_file():
+        why = escape(path.parent, lib)
+        if why is not None:
+            info.warnings.append(f"{role}: material library {lib[:80]!r} is not read: {why}")
+        elif not (path.parent / lib).is_file():
             info.warnings.append(f"{role}: material library {lib!r} was not uploaded; its materials are ignored")
     return info
 
@@ -95,7 +122,7 @@ def inspect_gltf(role: str, path: Path) -> MeshInfo:
     doc, fmt, has_bin = _gltf_document(role, path)
     try:
         return _inspect_gltf(role, path, doc, fmt, has_bin)
-    except (TypeError, KeyError, AttributeError, ValueError, IndexError) as exc:  # a field of the wrong shape
+    except (TypeError, KeyError, AttributeError, ValueError, IndexError, OverflowError) as exc:  # a field's shape
         raise MeshError(f"{role}: {path.name} is malformed glTF ({type(exc).__name__}: {exc})", field=role) from None
 
 
@@ -108,7 +135,10 @@ def _inspect_gltf(role: str, path: Path, doc: dict, fmt: str, has_bin: bool) -> 
             raise MeshError(f"{role}: {path.name} refers to accessor {index!r}, which does not exist", field=role)
         return int(accessors[index].get("count", 0))
 
-    for mesh in doc.get("meshes") or []:
+    meshes = doc.get("meshes") or []
+    per_mesh = []
+    for mesh in meshes:
+        tris = 0
         for prim in mesh.get("primitives") or []:
             attributes = prim.get("attributes") or {}
             if prim.get("mode", 4) != 4:  # points, lines and strips are not baked
@@ -116,8 +146,14 @@ def _inspect_gltf(role: str, path: Path, doc: dict, fmt: str, has_bin: bool) -> 
             if "POSITION" not in attributes:
                 raise MeshError(f"{role}: {path.name} has a primitive without POSITION", field=role)
             n = count(prim["indices"]) if "indices" in prim else count(attributes["POSITION"])
-            triangles += n // 3
+            tris += max(0, n) // 3
             has_uvs = has_uvs or "TEXCOORD_0" in attributes
+        per_mesh.append(tris)
+    # what the scene draws: a mesh counts once per node that instances it, as the loader reads it
+    for mi, times in _instances(role, path, doc, len(meshes)).items():
+        if not isinstance(mi, int) or not 0 <= mi < len(per_mesh):
+            raise MeshError(f"{role}: {path.name} has a node with mesh {mi!r}, which does not exist", field=role)
+        triangles += per_mesh[mi] * times
     if triangles == 0:
         raise MeshError(f"{role}: {path.name} has no triangles", field=role)
     info = MeshInfo(fmt, triangles, has_uvs)
@@ -126,14 +162,62 @@ def _inspect_gltf(role: str, path: Path, doc: dict, fmt: str, has_bin: bool) -> 
         if uri is None:
             if not (fmt == "glb" and i == 0 and has_bin):
                 raise MeshError(f"{role}: {path.name}'s buffer {i} has no data", field=role)
-        elif not uri.startswith("data:") and not (path.parent / unquote(uri)).is_file():
-            raise MeshError(f"{role}: {path.name} refers to {uri!r}, which was not uploaded; send a .zip of the "
-                            "glTF with its files, or a .glb", field=role)
+        elif not uri.startswith("data:"):
+            why = escape(path.parent, uri)
+            if why is not None:
+                raise MeshError(f"{role}: {path.name}'s buffer {i} uri {uri[:80]!r} is refused: {why}", field=role)
+            if not (path.parent / unquote(uri)).is_file():
+                raise MeshError(f"{role}: {path.name} refers to {uri!r}, which was not uploaded; send a .zip of the "
+                                "glTF with its files, or a .glb", field=role)
     for image in doc.get("images") or []:
         uri = image.get("uri")
-        if uri and not uri.startswith("data:") and not (path.parent / unquote(uri)).is_file():
-            info.warnings.append(f"{role}: texture {uri!r} was not uploaded; it is ignored")
+        if uri and not uri.startswith("data:"):
+            why = escape(path.parent, uri)
+            if why is not None:
+                info.warnings.append(f"{role}: texture {uri[:80]!r} is not read: {why}")
+            elif not (path.parent / unquote(uri)).is_file():
+                info.warnings.append(f"{role}: texture {uri!r} was not uploaded; it is ignored")
     return info
+
+
+def _instances(role: str, path: Path, doc: dict, n_meshes: int) -> dict:
+    """How many times the default scene draws each mesh (the loader's rule: `scene`, else the first scene, else
+    every root node, else every mesh once), walking at most MAX_NODE_VISITS nodes."""
+    nodes = doc.get("nodes") or []
+    scenes = doc.get("scenes") or []
+    if scenes:
+        scene = scenes[doc.get("scene", 0)]
+        roots = list(scene.get("nodes") or [])
+    elif nodes:
+        children = {c for node in nodes for c in (node.get("children") or [])}
+        roots = [j for j in range(len(nodes)) if j not in children]
+    else:
+        return {j: 1 for j in range(n_meshes)}
+    times: dict = {}
+    stack = [(r, 1) for r in roots]
+    visits = levels = 0
+    # A node reached k ways counts k times; equal (node, multiplicity) pairs are merged so a DAG is walked once per
+    # level, not once per path.
+    while stack:
+        merged: dict = {}
+        for j, k in stack:
+            merged[j] = merged.get(j, 0) + k
+        stack = []
+        levels += 1
+        if levels > len(nodes) + 1:  # a path longer than there are nodes goes round a cycle
+            raise MeshError(f"{role}: {path.name}'s node hierarchy has a cycle", field=role)
+        for j, k in merged.items():
+            visits += 1
+            if visits > MAX_NODE_VISITS:
+                raise MeshError(f"{role}: {path.name}'s node hierarchy is too large (more than "
+                                f"{MAX_NODE_VISITS:,} nodes to visit)", field=role)
+            if not isinstance(j, int) or not 0 <= j < len(nodes):
+                raise MeshError(f"{role}: {path.name} refers to node {j!r}, which does not exist", field=role)
+            node = nodes[j]
+            if node.get("mesh") is not None:
+                times[node["mesh"]] = times.get(node["mesh"], 0) + k
+            stack.extend((c, k) for c in (node.get("children") or []))
+    return times
 
 
 def inspect_mesh(role: str, path: Path) -> MeshInfo:
