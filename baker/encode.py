@@ -14,7 +14,8 @@ Conventions for every writer here:
 Why the PNG encoder is ours: Pillow cannot write 16-bit RGB and pypng is slow. Rows are quantised
 and filtered by a parallel numba kernel, then the scanline bytes are deflated in chunks on a thread
 pool (zlib releases the GIL), each chunk ending in a sync flush so that the pieces form one zlib
-stream, with the Adler-32 combined from the per-chunk checksums. Each piece is its own IDAT chunk,
+stream. The Adler-32 is computed by the kernel per band of rows while the band is in cache (a
+vectorised sum, cheaper than zlib.adler32) and the band checksums are combined. Each piece is its own IDAT chunk,
 so nothing large is ever concatenated. The filter (Paeth) and zlib settings (level 1, Z_RLE) were
 chosen by measurement on baked-looking normal maps: see ``_FILTER`` and ``_ZSTRATEGY``.
 
@@ -191,6 +192,33 @@ def _quantise_row(row, maxval, thresholds, start, grid, q):
             q[i] = k
 
 
+@njit(cache=True, nogil=True)
+def _adler32_rows(rows):
+    """Adler-32 (started from 1) of a C-contiguous 2-D uint8 block read row after row.
+
+    Per run of n <= 4096 bytes: a += sum(x), b += n * a + sum((n - i) * x_i), which LLVM vectorises
+    (unlike a += x; b += a). 4096 keeps sum((n - i) * x_i) <= 255 * 4096 * 4097 / 2 < 2^32: uint32 lanes.
+    """
+    flat = rows.reshape(rows.size)
+    a = np.int64(1)
+    b = np.int64(0)
+    total = flat.size
+    pos = 0
+    while pos < total:
+        n = min(4096, total - pos)
+        block = flat[pos : pos + n]
+        s1 = np.uint32(0)
+        s2 = np.uint32(0)
+        for i in range(n):
+            x = np.uint32(block[i])
+            s1 += x
+            s2 += np.uint32(n - i) * x
+        b = (b + n * a + np.int64(s2)) % 65521
+        a = (a + np.int64(s1)) % 65521
+        pos += n
+    return (b << 16) | a
+
+
 @njit(cache=True, nogil=True, parallel=True)
 def _png_rows_float(img, channels, maxval, thresholds, start, grid, filt):
     """(H, W*C) float32 -> (H, 1 + W*C*bytes) filtered PNG scanlines. Parallel over bands of rows."""
@@ -200,6 +228,7 @@ def _png_rows_float(img, channels, maxval, thresholds, start, grid, filt):
     bpp = channels * bps
     out = np.empty((h, rb + 1), np.uint8)
     nbands = (h + _ROW_BAND - 1) // _ROW_BAND
+    adlers = np.empty(nbands, np.int64)
     for band in prange(nbands):
         y0 = band * _ROW_BAND
         y1 = min(h, y0 + _ROW_BAND)
@@ -220,18 +249,25 @@ def _png_rows_float(img, channels, maxval, thresholds, start, grid, filt):
             if y >= y0:
                 _filter_row(cur, prev, out[y], bpp, filt)
             prev, cur = cur, prev
-    return out
+        adlers[band] = _adler32_rows(out[y0:y1])  # while the band is still in cache
+    return out, adlers
 
 
 @njit(cache=True, nogil=True, parallel=True)
 def _png_rows_u8(img, channels, filt):
-    """(H, W*C) uint8 samples -> (H, 1 + W*C) filtered PNG scanlines."""
+    """(H, W*C) uint8 samples -> (H, 1 + W*C) filtered PNG scanlines, and each band's Adler-32."""
     h, n = img.shape
     out = np.empty((h, n + 1), np.uint8)
     zero = np.zeros(n, np.uint8)
-    for y in prange(h):
-        _filter_row(img[y], img[y - 1] if y > 0 else zero, out[y], channels, filt)
-    return out
+    nbands = (h + _ROW_BAND - 1) // _ROW_BAND
+    adlers = np.empty(nbands, np.int64)
+    for band in prange(nbands):
+        y0 = band * _ROW_BAND
+        y1 = min(h, y0 + _ROW_BAND)
+        for y in range(y0, y1):
+            _filter_row(img[y], img[y - 1] if y > 0 else zero, out[y], channels, filt)
+        adlers[band] = _adler32_rows(out[y0:y1])
+    return out, adlers
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -298,18 +334,16 @@ def adler32_combine(adler1: int, adler2: int, len2: int) -> int:
 def _deflate_piece(data: memoryview, start: int, stop: int, last: bool):
     """Raw-deflate data[start:stop], primed with the 32 KiB before it, as one IDAT chunk's payload.
 
-    Returns (head, piece, adler32 of the input, running CRC of the chunk so far). The first piece's
-    head is the zlib header; the last one's Adler-32 trailer is added once all are known.
+    Returns (head, piece, running CRC of the chunk so far). The first piece's head is the zlib
+    header; the last one's Adler-32 trailer is added by the caller.
     """
     if start > 0:
         co = zlib.compressobj(_ZLEVEL, zlib.DEFLATED, -15, 9, _ZSTRATEGY, zdict=data[max(0, start - _WINDOW):start])
     else:
         co = zlib.compressobj(_ZLEVEL, zlib.DEFLATED, -15, 9, _ZSTRATEGY)
-    part = data[start:stop]
-    piece = co.compress(part) + co.flush(zlib.Z_FINISH if last else zlib.Z_SYNC_FLUSH)
+    piece = co.compress(data[start:stop]) + co.flush(zlib.Z_FINISH if last else zlib.Z_SYNC_FLUSH)
     head = _ZLIB_HEADER if start == 0 else b""
-    crc = zlib.crc32(piece, zlib.crc32(b"IDAT" + head))
-    return head, piece, zlib.adler32(part), crc
+    return head, piece, zlib.crc32(piece, zlib.crc32(b"IDAT" + head))
 
 
 def _workers() -> int:
@@ -319,12 +353,20 @@ def _workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _idat_chunks(data: memoryview) -> list:
-    """The zlib stream of `data` as a list of byte strings: whole IDAT chunks, in file order."""
+def _combine_band_adlers(adlers: np.ndarray, height: int, row_bytes: int) -> int:
+    """The Adler-32 of all scanlines from the kernel's per-band checksums (bands of _ROW_BAND rows)."""
+    adler = int(adlers[0])
+    for band in range(1, len(adlers)):
+        rows = min(_ROW_BAND, height - band * _ROW_BAND)
+        adler = adler32_combine(adler, int(adlers[band]), rows * row_bytes)
+    return adler
+
+
+def _idat_chunks(data: memoryview, adler: int) -> list:
+    """The zlib stream of `data` (whose Adler-32 is `adler`) as byte strings: whole IDAT chunks."""
     n = len(data)
     workers = _workers()
     if n < _SERIAL_BYTES or workers == 1:
-        bounds = [(0, n)]
         pieces = [_deflate_piece(data, 0, n, True)]
     else:
         count = max(1, min(4 * workers, n // _MIN_CHUNK))
@@ -334,12 +376,9 @@ def _idat_chunks(data: memoryview) -> list:
         with ThreadPoolExecutor(max_workers=min(workers, count)) as pool:
             futures = [pool.submit(_deflate_piece, data, a, b, i == count - 1) for i, (a, b) in enumerate(bounds)]
             pieces = [f.result() for f in futures]
-    adler = pieces[0][2]
-    for (_, _, piece_adler, _), (a, b) in zip(pieces[1:], bounds[1:]):
-        adler = adler32_combine(adler, piece_adler, b - a)
     out = []
     last = len(pieces) - 1
-    for i, (head, piece, _, crc) in enumerate(pieces):
+    for i, (head, piece, crc) in enumerate(pieces):
         tail = struct.pack(">I", adler) if i == last else b""
         out.append(struct.pack(">I", len(head) + len(piece) + len(tail)) + b"IDAT" + head)
         out.append(piece)
@@ -347,12 +386,15 @@ def _idat_chunks(data: memoryview) -> list:
     return out
 
 
-def _png_parts(scanlines: np.ndarray, width: int, height: int, bitdepth: int, channels: int, srgb: bool) -> list:
+def _png_parts(kernel_out, width: int, height: int, bitdepth: int, channels: int, srgb: bool) -> list:
+    """A whole PNG file as a list of byte strings, from a row kernel's (scanlines, band Adler-32s)."""
+    scanlines, adlers = kernel_out
+    adler = _combine_band_adlers(adlers, height, scanlines.shape[1])
     ihdr = struct.pack(">IIBBBBB", width, height, bitdepth, _COLOR_TYPE[channels], 0, 0, 0)
     parts = [_PNG_SIGNATURE, _chunk(b"IHDR", ihdr)]
     if srgb:
         parts.append(_chunk(b"sRGB", b"\x00"))  # rendering intent: perceptual
-    parts.extend(_idat_chunks(memoryview(scanlines.reshape(-1))))
+    parts.extend(_idat_chunks(memoryview(scanlines.reshape(-1)), adler))
     parts.append(_chunk(b"IEND", b""))
     return parts
 
@@ -364,8 +406,8 @@ def _png_parts_from_float(img: np.ndarray, bitdepth: int, colorspace: str) -> li
         thresholds, start, grid = _srgb_tables(maxval)
     else:
         thresholds, start, grid = _NO_TABLE_F, _NO_TABLE_I, 0.0
-    scanlines = _png_rows_float(img.reshape(h, w * c), c, maxval, thresholds, start, grid, _FILTER)
-    return _png_parts(scanlines, w, h, bitdepth, c, colorspace == "srgb")
+    kernel_out = _png_rows_float(img.reshape(h, w * c), c, maxval, thresholds, start, grid, _FILTER)
+    return _png_parts(kernel_out, w, h, bitdepth, c, colorspace == "srgb")
 
 
 def encode_png(image, bitdepth: int = 16, colorspace: str = "linear") -> bytes:

@@ -214,6 +214,22 @@ def test_adler32_combine_matches_zlib_over_the_concatenation(a, b):
     assert adler32_combine(zlib.adler32(a), zlib.adler32(b), len(b)) == zlib.adler32(a + b)
 
 
+@pytest.mark.parametrize("shape", [(1, 1, 1), (31, 7, 3), (33, 5, 4), (200, 900, 3)])
+def test_kernel_band_checksums_combine_to_zlibs_adler32(shape):
+    rng = np.random.default_rng(shape[0])
+    img = random_image(rng, *shape)
+    h, w, c = shape
+    for maxval in (255, 65535):
+        scanlines, adlers = encode._png_rows_float(
+            img.reshape(h, w * c), c, maxval, encode._NO_TABLE_F, encode._NO_TABLE_I, 0.0, encode._FILTER
+        )
+        combined = encode._combine_band_adlers(adlers, h, scanlines.shape[1])
+        assert combined == zlib.adler32(scanlines.tobytes())
+    mask = (rng.random((h, w)) < 0.5).view(np.uint8) * np.uint8(255)
+    scanlines, adlers = encode._png_rows_u8(mask, 1, encode._FILTER)
+    assert encode._combine_band_adlers(adlers, h, scanlines.shape[1]) == zlib.adler32(scanlines.tobytes())
+
+
 def test_adler32_combine_with_long_second_part():
     rng = np.random.default_rng(3)
     a = rng.integers(0, 256, 70000, dtype=np.uint8).tobytes()
@@ -363,7 +379,7 @@ def test_every_filter_the_kernel_knows_decodes_right(filt):
         rows = encode._png_rows_float(
             img.reshape(h, w * c), c, MAXVAL[bits], encode._NO_TABLE_F, encode._NO_TABLE_I, 0.0, filt
         )
-        assert set(rows[:, 0].tolist()) == {filt}
+        assert set(rows[0][:, 0].tolist()) == {filt}
         data = b"".join(encode._png_parts(rows, w, h, bits, c, False))
         arr, _ = decode_pypng(data)
         np.testing.assert_array_equal(arr, expected_codes(img, bits))
