@@ -22,11 +22,11 @@ MAXVAL = {8: 255, 16: 65535}
 
 
 def expected_codes(image, bits):
-    """round(clip(v) * maxval) with Python's own round, NaN as 0: the documented quantisation."""
+    """round(clip(v) * maxval), NaN as 0: the documented quantisation. np.rint rounds half to even,
+    like Python's round (test_half_steps_round_like_round checks against round itself)."""
     a = np.asarray(image, dtype=np.float64)
     a = np.where(np.isnan(a), 0.0, np.clip(a, 0.0, 1.0))
-    flat = [round(float(v) * MAXVAL[bits]) for v in a.reshape(-1)]
-    return np.array(flat, dtype=np.int64).reshape(a.shape)
+    return np.rint(a * MAXVAL[bits]).astype(np.int64)
 
 
 def srgb_closed_form(v: float) -> float:
@@ -112,11 +112,11 @@ def test_values_are_clipped_and_nan_is_zero():
 def test_half_steps_round_like_round():
     # k/255 and (k + 0.5)/255 as float32: the nearest code either side of each rounding boundary.
     k = np.arange(256)
-    vals = np.concatenate([k / 255, (k[:-1] + 0.5) / 255, np.nextafter((k[:-1] + 0.5) / 255, 0)])
+    vals = np.concatenate([k / 255, (k[:-1] + 0.5) / 255, np.nextafter((k[:-1] + 0.5) / 255, 0), [0.5]])
     img = vals.astype(np.float32).reshape(1, -1, 1)
     for bits in (8, 16):
         arr, _ = decode_pypng(encode_png(img, bits))
-        np.testing.assert_array_equal(arr, expected_codes(img, bits))
+        assert arr.reshape(-1).tolist() == [round(float(v) * MAXVAL[bits]) for v in img.reshape(-1)]
 
 
 @pytest.mark.parametrize("shape", [(1, 1), (1, 7), (7, 1), (13, 17), (2, 3)])
