@@ -64,11 +64,11 @@ def test_a_lost_answer_is_retried_with_the_same_key_and_bakes_once(farm, key, pr
     run = submit_through(proxy, key, tmp_path / "out")
     assert run.returncode == 0, (run.stdout, run.stderr)
 
+    (job,) = jobs(farm, key)  # one job, though the server took two uploads
+    assert job["status"] == "succeeded"
     first, second = proxy.heads(b"POST /v1/bakes ")
     assert first["swallowed"].startswith(b"HTTP/1.1 202")  # the first try made the job
     assert first["headers"][b"idempotency-key"] == second["headers"][b"idempotency-key"]
-    (job,) = jobs(farm, key)
-    assert job["status"] == "succeeded"
     assert (tmp_path / "out" / "normal.png").is_file()
 
 
