@@ -1,5 +1,10 @@
-"""The embedded service: the store, storage, worker pool, webhook sender, sweeper and metrics, started and
-stopped together. The API builds one and calls the job functions in service.jobs.service with it."""
+"""The service: the store, storage, worker pool, webhook sender, sweeper and metrics, started and stopped together.
+The API builds one and calls the job functions in service.jobs.service with it.
+
+Embedded mode runs the worker pool in this process tree. Distributed mode (MESHBAKE_QUEUE=redis://…) runs no
+workers here: each new job's message goes to Dramatiq once its row is committed, `meshbake worker` processes bake,
+and a reconciler keeps the broker in step with the job table. Everything else (the API, SSE, cancel, the cache,
+idempotency, webhooks, retention) is the same code on the same job table."""
 from __future__ import annotations
 
 import logging
@@ -13,7 +18,7 @@ from .db import make_engine
 from .jobs.models import SUCCEEDED, TERMINAL
 from .jobs.store import JobStore
 from .metrics import Metrics
-from .storage import LocalStorage
+from .storage import make_storage
 from .uploads.archive import ZipLimits
 from .webhooks.sender import WebhookSender
 from .workers.pool import WorkerPool
@@ -30,10 +35,19 @@ class Service:
         self.data.mkdir(parents=True, exist_ok=True)
         self.engine = make_engine(config.resolved_database_url)
         self.store = JobStore(self.engine, retention_seconds=config.retention_seconds)
-        self.storage = LocalStorage(self.data)
+        self.storage = make_storage(config)
         self.zip_limits = ZipLimits(config.max_unzipped_bytes, config.max_zip_ratio, config.max_zip_members)
         self.metrics = Metrics(self)
-        self.pool = WorkerPool(config, self.store, self.metrics, work_root=self.data / "work")
+        self.queue = self.reconciler = None
+        if config.distributed:
+            from .queue.broker import DramatiqQueue
+            from .queue.reconciler import Reconciler
+
+            self.queue = DramatiqQueue(config)
+            self.reconciler = Reconciler(self.store, self.queue, config)
+            self.pool = RemoteWorkers(self.queue)
+        else:
+            self.pool = WorkerPool(config, self.store, self.metrics, work_root=self.data / "work")
         self.webhooks = WebhookSender(config, self.store, self.metrics)
         self.files_lock = threading.Lock()  # between storing uploads for a new job and sweeping unreferenced files
         self._stop = threading.Event()
@@ -46,22 +60,32 @@ class Service:
         shutil.rmtree(self.data / "ingest", ignore_errors=True)
         self.storage.sweep_tmp(0)
         self.pool.start()
+        if self.reconciler is not None:
+            self.reconciler.start()
         self.webhooks.start()
         for target, name in ((self._follow, "meshbake-metrics"), (self._sweep_loop, "meshbake-sweeper")):
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()
             self._threads.append(t)
         self._started = True
-        log.info("meshbake service started: %d worker(s), data in %s", self.config.workers, self.data)
+        if self.queue is not None:
+            log.info("meshbake service started (distributed: queue %s:%s), data in %s", self.config.queue_namespace,
+                     self.config.queue_name, self.data)
+        else:
+            log.info("meshbake service started: %d worker(s), data in %s", self.config.workers, self.data)
 
     def stop(self) -> None:
         if not self._started:
             return
         self._stop.set()
+        if self.reconciler is not None:
+            self.reconciler.stop()
         self.pool.stop()
         self.webhooks.stop()
         for t in self._threads:
             t.join(5)
+        if self.queue is not None:
+            self.queue.close()
         self.engine.dispose()
         self._started = False
 
@@ -74,8 +98,28 @@ class Service:
         else:
             error = None
         workers = self.pool.counts()
-        ready = store_ok and workers["warm"] > 0
-        return {"ready": ready, "store": "ok" if store_ok else error, "workers": workers}
+        if self.queue is None:
+            ready = store_ok and workers["warm"] > 0
+            return {"ready": ready, "store": "ok" if store_ok else error, "workers": workers}
+        # Distributed: the API takes jobs whenever the store and the queue answer; they wait for a worker.
+        try:
+            queue = "ok" if self.queue.ping() else "no answer"
+        except Exception as exc:
+            queue = f"{type(exc).__name__}: {exc}"
+        return {"ready": store_ok and queue == "ok", "store": "ok" if store_ok else error, "queue": queue,
+                "workers": workers}
+
+    # ------------------------------------------------------------------ queue
+    def announce(self, job_id: str) -> None:
+        """A queued job's row is committed: send its message (distributed mode). If the broker does not answer,
+        the job is still safe in the table, and the reconciler sends its message once the broker is back."""
+        if self.queue is None:
+            return
+        try:
+            self.queue.enqueue(job_id)
+        except Exception as exc:
+            log.warning("job %s: message not sent (%s: %s); the reconciler will send it", job_id,
+                        type(exc).__name__, exc)
 
     # ------------------------------------------------------------------ files
     def scratch_dir(self) -> Path:
@@ -127,3 +171,25 @@ class Service:
                     self.metrics.finished(event.status, seconds)
             except Exception:
                 log.exception("metrics follower failed")
+
+
+class RemoteWorkers:
+    """Distributed mode's stand-in for the worker pool: the `meshbake worker` processes that registered in Redis."""
+
+    def __init__(self, queue):
+        self.queue = queue
+
+    def start(self) -> None:
+        pass
+
+    def stop(self) -> None:
+        pass
+
+    def pids(self) -> list[int]:
+        return []
+
+    def counts(self) -> dict[str, int]:
+        try:
+            return self.queue.worker_counts()
+        except Exception:
+            return {"configured": 0, "alive": 0, "warm": 0}

@@ -98,6 +98,8 @@ def submit(svc, *, owner: str, settings: BakeSettings, webhook_url: str | None,
         except IdempotencyConflict:  # an equal request won the race
             return _replay(svc.store.find_idempotent(owner, idempotency_key), fingerprint, idempotency_key)
         svc.metrics.submitted(cache_hit=job.status == "succeeded")
+        if job.status == "queued" and getattr(svc, "queue", None) is not None:
+            svc.announce(job.id)  # distributed mode: the message goes only once the row is committed
         return Submitted(job, False)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)

@@ -54,12 +54,17 @@ class WorkerPool:
     MONITOR = 0.2  # seconds between looks at the workers
     EXPIRY_CHECK = 1.0
 
-    def __init__(self, config, store, metrics, *, work_root: Path):
+    def __init__(self, config, store, metrics, *, work_root: Path, target=worker_main, on_requeued=None,
+                 processes: int | None = None):
+        """target(spec, ready) is each worker process's main: the embedded worker, or `meshbake worker`'s
+        Dramatiq worker (service/workers/distributed.py). on_requeued(job_ids) hears of every job this supervisor
+        put back in the queue (there the jobs need a new message)."""
         self.config, self.store, self.metrics = config, store, metrics
+        self.target, self.on_requeued = target, on_requeued
         self.ctx = multiprocessing.get_context("spawn")
         self.instance = f"{socket.gethostname()}-{os.getpid()}-{secrets.token_hex(3)}"
         self.work_root = Path(work_root)
-        self.slots = [Slot(i) for i in range(config.workers)]
+        self.slots = [Slot(i) for i in range(config.workers if processes is None else processes)]
         self._stopping = threading.Event()
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
@@ -91,7 +96,8 @@ class WorkerPool:
                 p.kill()
                 p.join(5)
             if p is not None:
-                self.store.lost_worker(slot.worker_id, "service stopped during the bake", self.config.max_attempts)
+                self._requeued(self.store.lost_worker(slot.worker_id, "service stopped during the bake",
+                                                      self.config.max_attempts))
             if slot.ready is not None:
                 slot.ready.close()
 
@@ -109,6 +115,14 @@ class WorkerPool:
         return [s.process.pid for s in self.slots if s.process is not None and s.process.is_alive()]
 
     # ------------------------------------------------------------------ internals
+    def _requeued(self, changes) -> None:
+        ids = [job_id for job_id, status in changes if status == "queued"]
+        if ids and self.on_requeued is not None:
+            try:
+                self.on_requeued(ids)
+            except Exception:  # the broker is away: the reconciler sends them when it is back
+                log.exception("could not announce re-queued jobs %s", ids)
+
     def _is_warm(self, slot: Slot) -> bool:
         with self._lock:  # the API's readiness check and the monitor both ask
             if not slot.warm and slot.ready is not None:
@@ -128,10 +142,11 @@ class WorkerPool:
             worker_id=slot.worker_id, database_url=c.resolved_database_url, data=str(Path(c.data).resolve()),
             workdir=str(slot.workdir), threads=c.threads_per_worker(), lease_seconds=c.lease_seconds,
             poll_interval=c.poll_interval, parent_pid=os.getpid(), zip_max_total=c.max_unzipped_bytes,
-            zip_max_ratio=c.max_zip_ratio, zip_max_members=c.max_zip_members, retention_seconds=c.retention_seconds)
+            zip_max_ratio=c.max_zip_ratio, zip_max_members=c.max_zip_members, retention_seconds=c.retention_seconds,
+            storage=c.storage, s3_endpoint_url=c.s3_endpoint_url, s3_region=c.s3_region, max_attempts=c.max_attempts)
         slot.ready, sender = self.ctx.Pipe(duplex=False)
         slot.warm = False
-        slot.process = self.ctx.Process(target=worker_main, args=(spec, sender),
+        slot.process = self.ctx.Process(target=self.target, args=(spec, sender),
                                         name=f"meshbake-worker-{slot.index}", daemon=True)
         slot.process.start()
         sender.close()  # the worker holds the only sending end
@@ -149,8 +164,10 @@ class WorkerPool:
             slot.ready, slot.warm = None, False
         if slot.workdir is not None:
             shutil.rmtree(slot.workdir, ignore_errors=True)
-        for job_id, status in self.store.lost_worker(slot.worker_id, reason, self.config.max_attempts):
+        changes = self.store.lost_worker(slot.worker_id, reason, self.config.max_attempts)
+        for job_id, status in changes:
             log.warning("job %s: %s; now %s", job_id, reason, status)
+        self._requeued(changes)
         if self._stopping.is_set():
             return
         slot.restarts += 1
@@ -185,8 +202,10 @@ class WorkerPool:
                 self._enforce_cancels()
                 if time.monotonic() - last_expiry >= self.EXPIRY_CHECK:
                     last_expiry = time.monotonic()
-                    for job_id, status in self.store.requeue_expired(self.config.max_attempts):
+                    changes = self.store.requeue_expired(self.config.max_attempts)
+                    for job_id, status in changes:
                         log.warning("job %s: lease expired; now %s", job_id, status)
+                    self._requeued(changes)
             except Exception:
                 log.exception("supervisor step failed")
             self._stopping.wait(self.MONITOR)
