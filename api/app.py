@@ -14,8 +14,11 @@ from service.runtime import Service
 from . import problems
 from .bakes.router import router as bakes_router
 from .bakes.schemas import Problem
+from .dashboard.serve import DashboardMiddleware
 from .health.router import router as health_router
 from .middleware import AuthMiddleware, BodyLimitMiddleware
+from .previews.router import router as previews_router
+from .retry.router import router as retry_router
 
 log = logging.getLogger("meshbake.api")
 
@@ -43,10 +46,13 @@ def create_app(config: ServiceConfig | None = None) -> FastAPI:
     problems.install(app)
     app.include_router(health_router)
     app.include_router(bakes_router)
+    app.include_router(previews_router)  # the dashboard's: map previews, inputs for the 3D view
+    app.include_router(retry_router)
     # Outermost first: auth, then the body limit (an unauthenticated upload is refused before it is read).
     app.add_middleware(BodyLimitMiddleware, limit=config.max_upload_bytes + (1 << 20),
                        upload_limit=config.max_upload_bytes)
     app.add_middleware(AuthMiddleware, keys=config.api_keys)
+    app.add_middleware(DashboardMiddleware)  # outside auth: / serves the page that asks for the key
 
     def openapi():
         if app.openapi_schema is None:
