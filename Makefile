@@ -4,7 +4,10 @@ VENV := .venv
 BIN := $(VENV)/bin
 export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba-cache
 
-.PHONY: install dev serve test bench clean
+.PHONY: install dev dashboard serve test bench clean
+DASHBOARD := api/dashboard
+DASHBOARD_SOURCES := $(shell find $(DASHBOARD)/src -type f 2>/dev/null) \
+	$(addprefix $(DASHBOARD)/,package.json package-lock.json build.mjs tsconfig.json)
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -22,14 +25,26 @@ install: $(VENV)/.installed
 
 dev: $(VENV)/.dev-installed
 
-serve: install
+# The web dashboard (api/dashboard/dist, not committed): built when missing or older than its sources. Without
+# npm the API still serves, and / says how to build the page.
+$(DASHBOARD)/dist/index.html: $(DASHBOARD_SOURCES)
+	@if ! command -v npm >/dev/null 2>&1; then \
+	  echo "npm not found: the dashboard is not built (the API still runs; Node 20 and npm build it)" >&2; \
+	else \
+	  cd $(DASHBOARD) && { [ node_modules/.package-lock.json -nt package-lock.json ] || \
+	    npm ci --no-audit --no-fund; } && npm run --silent build; \
+	fi
+
+dashboard: $(DASHBOARD)/dist/index.html
+
+serve: install dashboard
 	$(BIN)/meshbake serve $(ARGS)
 
-test: dev
+test: dev dashboard
 	$(BIN)/python -m pytest
 
 bench: install
 	$(BIN)/python -m benchmarks
 
 clean:
-	rm -rf $(VENV) .numba-cache .pytest_cache
+	rm -rf $(VENV) .numba-cache .pytest_cache $(DASHBOARD)/dist $(DASHBOARD)/node_modules
