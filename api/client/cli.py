@@ -179,7 +179,7 @@ def _connection(args, prog: str) -> dict:
     except ValueError as exc:
         raise _Usage(f"--server: {exc}") from None
     return {"server": server, "api_key": args.api_key or None, "timeout": args.timeout,
-            "retry": RetryPolicy(retries=max(0, args.retries)), "on_retry": on_retry}
+            "retry": RetryPolicy(retries=args.retries), "on_retry": on_retry}
 
 
 def _wrote(paths) -> str:
@@ -190,10 +190,12 @@ def _wrote(paths) -> str:
 def run(args: argparse.Namespace) -> int:
     prog = f"meshbake {args.command}"
     try:
+        if args.retries < 0:
+            raise _Usage("--retries must be 0 or more")
+        if not args.timeout > 0:
+            raise _Usage("--timeout must be more than 0")
         if args.command == "submit":
             return _submit(args, prog)
-        if args.timeout <= 0:
-            raise _Usage("--timeout must be more than 0")
         with Client(**_connection(args, prog)) as client:
             return {"status": _status, "cancel": _cancel, "fetch": _fetch}[args.command](client, args, prog)
     except _Usage as exc:
@@ -231,10 +233,6 @@ def _settings(args):
 
 
 def _submit(args, prog: str) -> int:
-    if args.retries < 0:
-        raise _Usage("--retries must be 0 or more")
-    if args.timeout <= 0:
-        raise _Usage("--timeout must be more than 0")
     settings = _settings(args)
     if args.manifest:
         if args.low or args.high:

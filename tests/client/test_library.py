@@ -5,7 +5,6 @@ import hashlib
 import json
 import time
 import zipfile
-from pathlib import Path
 
 import httpx
 import pytest

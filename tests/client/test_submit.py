@@ -4,7 +4,6 @@ import io
 import json
 import sys
 
-import httpx
 import numpy as np
 import png
 
