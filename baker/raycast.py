@@ -28,38 +28,53 @@ R_NX, R_NY, R_NZ, R_D, R_I1, R_I2, R_P0, R_P1, R_INVU1, R_U2, R_CU, R_CV = range
 
 def build_records(corners: np.ndarray) -> np.ndarray:
     """(T, 3, 3) triangle corners to (T, 12) intersection records. Degenerate triangles get NaN records."""
-    corners = np.asarray(corners, np.float64)
-    v0 = corners[:, 0]
-    e01 = corners[:, 1] - v0
-    e02 = corners[:, 2] - v0
-    n = np.cross(e01, e02)
-    d = -(n * v0).sum(axis=1)
-    drop = np.argmax(np.abs(n), axis=1)  # project away the normal's dominant axis
-    i1 = (drop + 1) % 3
-    i2 = (drop + 2) % 3
-    rows = np.arange(len(corners))
-    # Order the two axes so that |U1| >= |V1|: InvU1 is then finite for every non-degenerate triangle.
-    swap = np.abs(e01[rows, i1]) < np.abs(e01[rows, i2])
-    i1, i2 = np.where(swap, i2, i1), np.where(swap, i1, i2)
-    u1, v1 = e01[rows, i1], e01[rows, i2]
-    u2, v2 = e02[rows, i1], e02[rows, i2]
-    rec = np.empty((len(corners), 12))
-    with np.errstate(divide="ignore", invalid="ignore"):
+    corners = np.ascontiguousarray(corners, np.float64)
+    if corners.ndim != 3 or corners.shape[1:] != (3, 3):
+        raise ValueError("corners must be (T, 3, 3)")
+    records = np.empty((len(corners), 12))
+    _build_records(corners, records)
+    return records
+
+
+@njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+def _build_records(corners, rec):
+    for t in prange(corners.shape[0]):
+        v = corners[t]
+        e1 = (v[1, 0] - v[0, 0], v[1, 1] - v[0, 1], v[1, 2] - v[0, 2])
+        e2 = (v[2, 0] - v[0, 0], v[2, 1] - v[0, 1], v[2, 2] - v[0, 2])
+        nx = e1[1] * e2[2] - e1[2] * e2[1]
+        ny = e1[2] * e2[0] - e1[0] * e2[2]
+        nz = e1[0] * e2[1] - e1[1] * e2[0]
+        # Project away the normal's dominant axis (first of equals, as argmax); the other two in cyclic order.
+        drop = 0
+        if abs(ny) > abs(nx):
+            drop = 1
+        if abs(nz) > max(abs(nx), abs(ny)):
+            drop = 2
+        i1 = (drop + 1) % 3
+        i2 = (drop + 2) % 3
+        if abs(e1[i1]) < abs(e1[i2]):  # |U1| >= |V1|: InvU1 is finite for every non-degenerate triangle
+            i1, i2 = i2, i1
+        u1, v1, u2, v2 = e1[i1], e1[i2], e2[i1], e2[i2]
         inv_cross = 1.0 / (u1 * v2 - v1 * u2)
-        inv_u1 = 1.0 / u1
-        rec[:, R_CU] = v1 * inv_cross
-        rec[:, R_CV] = u1 * inv_cross
-    rec[:, R_NX:R_NZ + 1] = n
-    rec[:, R_D] = d
-    rec[:, R_I1] = i1
-    rec[:, R_I2] = i2
-    rec[:, R_P0] = v0[rows, i1]
-    rec[:, R_P1] = v0[rows, i2]
-    rec[:, R_INVU1] = inv_u1
-    rec[:, R_U2] = u2
-    bad = ~np.isfinite(rec).all(axis=1)
-    rec[bad] = np.nan  # NaN fails every comparison in the intersector: never hit
-    return rec
+        rec[t, R_NX] = nx
+        rec[t, R_NY] = ny
+        rec[t, R_NZ] = nz
+        rec[t, R_D] = -(nx * v[0, 0] + ny * v[0, 1] + nz * v[0, 2])
+        rec[t, R_I1] = i1
+        rec[t, R_I2] = i2
+        rec[t, R_P0] = v[0, i1]
+        rec[t, R_P1] = v[0, i2]
+        rec[t, R_INVU1] = 1.0 / u1
+        rec[t, R_U2] = u2
+        rec[t, R_CU] = v1 * inv_cross
+        rec[t, R_CV] = u1 * inv_cross
+        finite = True
+        for k in range(12):
+            finite = finite and abs(rec[t, k]) < math.inf
+        if not finite:  # NaN fails every comparison in the intersector: never hit
+            for k in range(12):
+                rec[t, k] = math.nan
 
 
 @njit(cache=True, inline="always", error_model="numpy")
