@@ -1,0 +1,53 @@
+"""The job store's Alembic migrations on SQLite and PostgreSQL: a new database at head matches the models exactly,
+a database made before migrations (create_all, no alembic_version) is adopted at the baseline, and running them
+again changes nothing."""
+from sqlalchemy import inspect
+
+from service.db import make_engine
+from service.jobs.models import Base
+from service.migrations import BASELINE, current, upgrade
+
+
+def differences(engine) -> list:
+    from alembic.autogenerate import compare_metadata
+    from alembic.migration import MigrationContext
+
+    with engine.connect() as conn:
+        return compare_metadata(MigrationContext.configure(conn, opts={"compare_type": True}), Base.metadata)
+
+
+def heads() -> set[str]:
+    from alembic.script import ScriptDirectory
+
+    from service.migrations import config
+
+    return set(ScriptDirectory.from_config(config()).get_heads())
+
+
+def test_a_new_database_at_head_matches_the_models(db_url):
+    engine = make_engine(db_url)
+    try:
+        upgrade(engine)
+        assert current(engine) in heads() and len(heads()) == 1
+        assert differences(engine) == []
+        upgrade(engine)  # again: nothing to do
+        assert differences(engine) == []
+    finally:
+        engine.dispose()
+
+
+def test_a_database_from_before_migrations_is_adopted(db_url):
+    engine = make_engine(db_url)
+    try:
+        Base.metadata.create_all(engine)  # what create_schema did before Alembic
+        assert "alembic_version" not in inspect(engine).get_table_names()
+        upgrade(engine)
+        assert current(engine) in heads()
+        assert differences(engine) == []
+        assert BASELINE == "0001"
+    finally:
+        engine.dispose()
+
+
+def test_the_store_migrates_itself(store):
+    assert current(store.engine) in heads()
