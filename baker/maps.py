@@ -2,10 +2,17 @@
 
 The normal map owns accumulation channels 0-3 (normal and weight). Every other map gets three channels of the
 seed's 4 + 3n buffer, filled per sample by its sampler, averaged by area weight, then finished by `resolve`.
+
+Map families: transferred from the high mesh's materials (`baker.transfer`: basecolor, roughness, metallic,
+opacity, emissive, id), computed from its geometry at the hit (`baker.surface`: height, curvature, position,
+objectnormal) and by secondary rays from the hit (`baker.occlusion`: ao, bentnormal, thickness). The modules are
+imported on first use. Colour maps (colorspace "srgb") carry linear values that the writer sRGB-encodes in PNG;
+EXR holds linear values, and the maps measured in object-space units (height, curvature, thickness) hold raw
+values there (see each resolver).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -26,6 +33,9 @@ class SampleContext:
     signs: np.ndarray  # (T, 3) float32
     front: float
     back: float
+    # Per-bake memo of what the samplers derive once (decoded textures, the occlusion BVH, curvature, ...),
+    # filled lazily by the modules that own each entry; a new context per bake, so nothing leaks between bakes.
+    cache: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -51,10 +61,60 @@ class MapSpec:
     resolve: Resolver | None = None  # None: the weighted mean as it is
 
 
+def _lazy(module: str, name: str):
+    """A sampler or resolver that imports its module on first call: `import baker.maps` stays cheap (no numba)."""
+
+    def call(*args):
+        from importlib import import_module
+
+        return getattr(import_module(module, __package__), name)(*args)
+
+    call.__name__ = f"{module.lstrip('.')}.{name}"
+    return call
+
+
+def _transfer(name):
+    return _lazy(".transfer", name)
+
+
+def _occlusion(name):
+    return _lazy(".occlusion", name)
+
+
+def _surface(name):
+    return _lazy(".surface", name)
+
+
 REGISTRY: dict[str, MapSpec] = {
     "normal": MapSpec("normal", "linear", "png16", (0.5, 0.5, 1.0)),
     "miss": MapSpec("miss", "linear", "png8", (0.0,)),
     "fragments": MapSpec("fragments", "linear", "png8", (0.0, 0.0, 0.0)),
+    # Transferred from the high mesh's materials at the hit (baker.transfer). Colour maps hold linear values and
+    # are sRGB-encoded by the writer in PNG; data maps are linear everywhere.
+    "basecolor": MapSpec("basecolor", "srgb", "png8", (0.0, 0.0, 0.0),
+                         _transfer("sample_basecolor"), _transfer("resolve_basecolor")),
+    "roughness": MapSpec("roughness", "linear", "png8", (0.0,),
+                         _transfer("sample_roughness"), _transfer("resolve_roughness")),
+    "metallic": MapSpec("metallic", "linear", "png8", (0.0,),
+                        _transfer("sample_metallic"), _transfer("resolve_metallic")),
+    "opacity": MapSpec("opacity", "linear", "png8", (0.0,),
+                       _transfer("sample_opacity"), _transfer("resolve_opacity")),
+    "emissive": MapSpec("emissive", "srgb", "png8", (0.0, 0.0, 0.0),
+                        _transfer("sample_emissive"), _transfer("resolve_emissive")),
+    "id": MapSpec("id", "srgb", "png8", (0.0, 0.0, 0.0), _transfer("sample_id"), _transfer("resolve_id")),
+    # Computed at the hit (baker.surface, baker.occlusion).
+    "height": MapSpec("height", "linear", "png16", (0.5,), _surface("sample_height"), _surface("resolve_height")),
+    "ao": MapSpec("ao", "linear", "png8", (1.0,), _occlusion("sample_ao"), _occlusion("resolve_ao")),
+    "bentnormal": MapSpec("bentnormal", "linear", "png16", (0.5, 0.5, 1.0),
+                          _occlusion("sample_bentnormal"), _occlusion("resolve_bentnormal")),
+    "curvature": MapSpec("curvature", "linear", "png8", (0.5,),
+                         _surface("sample_curvature"), _surface("resolve_curvature")),
+    "thickness": MapSpec("thickness", "linear", "png8", (0.0,),
+                         _occlusion("sample_thickness"), _occlusion("resolve_thickness")),
+    "position": MapSpec("position", "linear", "png16", (0.0, 0.0, 0.0),
+                        _surface("sample_position"), _surface("resolve_position")),
+    "objectnormal": MapSpec("objectnormal", "linear", "png16", (0.0, 0.0, 0.0),
+                            _surface("sample_objectnormal"), _surface("resolve_objectnormal")),
 }
 
 
