@@ -22,9 +22,10 @@ mean unoccluded direction (n_s where every ray is blocked), in the normal map's 
 
 Thickness. Rays around −n_s, from just inside the surface, through the voxel grid (`raycast.cast_first`, nearest
 hit). The value is the mean over rays that hit of the far side's depth along the normal, t·(d·−n_s): the width of a
-slab, the radius of a sphere. (The mean ray length t itself would be 2·w on a slab under cosine weighting.) A
-sample with no hit (an open sheet) has thickness 0. PNG: value / range with range = the largest texel value
-(reported); EXR: the distance itself.
+slab, the radius of a sphere. (The mean ray length t itself would be 2·w on a slab under cosine weighting.) Depth
+is measured from the surface point, not from the origin pushed inside it. A sample with no hit (an open sheet)
+has thickness 0. PNG: value / range, range = the high mesh's smallest bounding-box extent or ao_distance if
+shorter (reported; fixed per bake, so all bands agree); EXR: the distance itself.
 
 Ray length: `ao_distance`, or unlimited, which is the voxel grid's diagonal (nothing is farther).
 """
@@ -1033,15 +1034,31 @@ def sample_thickness(ctx, frags, hits, out):
     out[hits.triangle < 0] = 0.0
 
 
+def thickness_range(ctx) -> float:
+    """What PNG maps to 1: the high mesh's smallest bounding-box extent (no slab of it is thicker along an axis),
+    or ao_distance where that is shorter. Fixed per bake, so every band of the image shares it."""
+    from .surface import high_bounds
+
+    lo, hi = high_bounds(ctx)
+    extent = hi - lo
+    extent = extent[extent > 0]
+    top = float(extent.min()) if len(extent) else 1.0
+    if ctx.settings.ao_distance is not None:
+        top = min(top, float(ctx.settings.ao_distance))
+    return top
+
+
 def resolve_thickness(ctx, mean, covered, report_maps):
     t = mean[..., :1]
-    top = float(t[covered].max()) if covered.any() else 0.0
-    top = top if top > 0 else 1.0
+    top = thickness_range(ctx)
     raw = ctx.settings.format == "exr"
+    stats = ctx.cache.get("thickness_stats", {})
     report_maps["thickness"] = {
         "rays": ctx.settings.ao_rays, "seed": ctx.settings.seed, "distance": ray_distance(ctx),
-        "range": [0.0, top], "unit": "object space distance: mean depth of the far side along the normal",
-        "encoding": "raw" if raw else "thickness / range[1]", **ctx.cache.get("thickness_stats", {})}
+        "range": [0.0, top], "range_rule": "the high mesh's smallest bounding-box extent, or ao_distance if less",
+        "unit": "object space distance: mean depth of the far side along the normal",
+        "encoding": "raw" if raw else "thickness / range[1]",
+        "samples_without_hit": round(stats.get("without_hit", 0) / max(stats.get("samples", 0), 1), 6)}
     if raw:
         return t.astype(np.float32)
     return np.clip(t / top, 0.0, 1.0).astype(np.float32)

@@ -462,7 +462,7 @@ def test_thickness_of_a_slab_is_its_width(fmt):
     assert np.median(t) == pytest.approx(width, rel=1e-4)
     assert np.mean(np.abs(t - width) < 1e-4 * width) > 0.8
     assert np.abs(t - width).max() < 0.02 * width
-    assert entry["range"][1] >= width
+    assert entry["range"] == [0.0, pytest.approx(width)]  # the slab's thinnest extent
 
 
 def test_thickness_of_the_unit_sphere_is_its_radius(sphere5):
@@ -514,3 +514,27 @@ def test_every_map_in_one_bake_writes_its_file(meshes, tmp_path):
     assert set(report["maps"]) == set(maps.split(",")) - {"normal"}
     basecolor = np.asarray(Image.open(tmp_path / "basecolor.png"))
     assert basecolor.shape == (32, 32, 3) and basecolor.std() > 10  # Spot's texture, not a flat colour
+
+
+def test_banded_bake_gives_the_same_maps(spot, monkeypatch):
+    """Per-band resolves must not depend on the band: every range and scale is fixed per bake, every ray's random
+    numbers come from its fragment, not from where the fragment list was cut."""
+    import baker.pipeline as pipeline
+
+    low, high = spot
+    maps = ("normal", "basecolor", "id", "height", "ao", "bentnormal", "curvature", "thickness", "position",
+            "objectnormal")
+    settings = BakeSettings(size=64, maps=maps, front=0.06, back=0.06, ao_rays=8)
+    whole = bake(low, high, settings)
+    channels = 4 + 3 * (len(maps) - 1)
+    monkeypatch.setattr(pipeline, "MAX_BUFFER_BYTES_PER_BAND", 64 * 64 * (channels + 1) * 4 // 5)
+    banded = bake(low, high, settings)
+    assert banded.report["bands"] >= 5
+    for name in maps:
+        np.testing.assert_array_equal(banded.images[name], whole.images[name], err_msg=name)
+
+    def untimed(entry):
+        return {k: ({**v, "build_s": 0} if k == "bvh" else v) for k, v in entry.items()}
+
+    assert {k: untimed(v) for k, v in banded.report["maps"].items()} == \
+        {k: untimed(v) for k, v in whole.report["maps"].items()}
