@@ -1049,11 +1049,13 @@ def test_small_files_load_undamaged(tmp_path):
     assert np.allclose(g.corner_normals, [0, 0, 1])
 
 
-def test_readers_do_not_import_trimesh_numba_or_pillow(meshes):
+def test_readers_do_not_import_trimesh_or_pillow(meshes):
+    """trimesh costs 0.67 s to import and Pillow is needed only to decode textures. (numba is allowed: the
+    smooth-normal kernel of a file without normals uses it, and every bake loads it anyway.)"""
     code = (
         "import sys; from baker.io import load_mesh; "
         f"load_mesh({str(meshes / 'spot' / 'spot_high.obj')!r}); load_mesh({str(meshes / 'spot' / 'spot_high.glb')!r}); "
-        "print(sorted(m for m in ('trimesh', 'numba', 'PIL') if m in sys.modules))"
+        "print(sorted(m for m in ('trimesh', 'PIL') if m in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
