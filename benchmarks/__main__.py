@@ -6,7 +6,9 @@ last run. With --vs-blender PYTHON (a virtual environment's python that has bpy 
 pair in the same run and the ratio is printed. Results go to bench-results/<timestamp>.json and are compared
 with the previous file there.
 
-usage: python -m benchmarks [--quick] [--runs N] [--only NAME ...] [--vs-blender PYTHON]
+Each case is timed twice: cold (a fresh process) and warm (the same command served by `meshbake daemon`).
+
+usage: python -m benchmarks [--quick] [--big] [--runs N] [--only NAME ...] [--no-daemon] [--vs-blender PYTHON]
 """
 from __future__ import annotations
 
@@ -43,7 +45,17 @@ def cases(quick: bool):
     for sub in (6,) if quick else (6, 8):
         low, high = sphere_pair(sub)
         out.append((f"sphere{sub}-2048", low, high, 2048, SPHERE_RAYS + ["--space", "object"], 0.07))
+    if not quick:
+        low, high = sphere_pair(8)
+        out.append(("sphere8-4096", low, high, 4096, SPHERE_RAYS + ["--space", "object"], 0.07))
     return out
+
+
+def big_cases():
+    """Memory cases, run with --big: 8192² with normal, AO and height from the 1.3M-triangle sphere."""
+    low, high = sphere_pair(8)
+    return [("sphere8-8192-normal-ao-height", low, high, 8192,
+             SPHERE_RAYS + ["--space", "object", "--maps", "normal,ao,height", "--ao-rays", "16"], 0.07)]
 
 
 def sphere_pair(sub: int) -> tuple[str, str]:
@@ -70,7 +82,7 @@ def meshbake(low, high, outdir, size, extra) -> list[str]:
     return [sys.executable, "-m", "baker.cli", low, high, "-o", outdir, "--size", str(size), "--json", *extra]
 
 
-def bench_case(name, low, high, size, extra, distance, runs, blender):
+def bench_case(name, low, high, size, extra, distance, runs, blender, daemon_env):
     with tempfile.TemporaryDirectory() as tmp:
         # One run to fill numba's cache, not counted.
         run_measured(meshbake(low, high, tmp, size, extra))
@@ -80,8 +92,17 @@ def bench_case(name, low, high, size, extra, distance, runs, blender):
             walls.append(wall)
             rss = max(rss, _peak_from(out))
             report = json.loads(out[out.index("{"):out.rindex("}") + 1])
+        warm = []
+        if daemon_env is not None:  # the same command, served by a warm `meshbake daemon`
+            cmd = [sys.executable, "-c", "import sys; from api.cli import main; sys.exit(main())", "bake",
+                   *meshbake(low, high, tmp, size, extra)[3:]]
+            for _ in range(runs):
+                t0 = time.perf_counter()
+                subprocess.run(cmd, check=True, capture_output=True, env=daemon_env)
+                warm.append(time.perf_counter() - t0)
         row = {"case": name, "size": size, "options": extra, "runs": runs,
                "median_s": round(statistics.median(walls), 4), "min_s": round(min(walls), 4),
+               "warm_median_s": round(statistics.median(warm), 4) if warm else None,
                "peak_rss_mib": rss, "rays": report["rays"]["cast"],
                "rays_per_s": round(report["rays"]["cast"] / max(_stage(report, "RayCastVoxelGrid"), 1e-9)),
                "stages": {s["stage"]: s["self_s"] for s in report["stages"]}}
@@ -96,12 +117,14 @@ def bench_case(name, low, high, size, extra, distance, runs, blender):
             line = [ln for ln in out.splitlines() if ln.startswith("{")][-1]
             row["blender_bake_s"] = json.loads(line)["bake_s"]
             row["speedup_vs_blender"] = round(row["blender_bake_s"] / row["median_s"], 2)
+            if warm:
+                row["warm_speedup_vs_blender"] = round(row["blender_bake_s"] / row["warm_median_s"], 2)
         return row
 
 
 def _isolated(cmd):
     """Run the command under a tiny wrapper that prints its own peak RSS, so runs don't mix."""
-    code = ("import resource, runpy, sys; sys.argv = sys.argv[1:]; "
+    code = ("import resource, runpy, sys; "
             "import atexit; atexit.register(lambda: print('PEAK_RSS_KB', "
             "resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)); runpy.run_module('baker.cli', run_name='__main__')")
     return [cmd[0], "-c", code, *cmd[3:]]
@@ -124,17 +147,31 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--only", nargs="*", help="case names to run")
     ap.add_argument("--vs-blender", metavar="PYTHON", help="python of a virtual environment with bpy 5.0.1")
+    ap.add_argument("--no-daemon", action="store_true", help="skip the runs served by a warm bake daemon")
+    ap.add_argument("--big", action="store_true", help="also run the 8192² memory case")
     args = ap.parse_args(argv)
     rows = []
-    for case in cases(args.quick):
-        if args.only and case[0] not in args.only:
-            continue
-        row = bench_case(*case, args.runs, args.vs_blender)
-        rows.append(row)
-        ratio = f"  {row['speedup_vs_blender']}x vs Blender {row['blender_bake_s']} s" if args.vs_blender else ""
-        print(f"{row['case']:<20} {row['median_s']:8.3f} s  peak {row['peak_rss_mib']:5d} MiB  "
-              f"{row['rays_per_s'] / 1e6:6.1f} Mrays/s{ratio}", flush=True)
-        print("    " + "  ".join(f"{k} {v:.3f}" for k, v in row["stages"].items()), flush=True)
+    daemon_env = None
+    if not args.no_daemon:
+        daemon_env = dict(os.environ, XDG_RUNTIME_DIR=tempfile.mkdtemp(prefix="meshbake-bench-"),
+                          MESHBAKE_DAEMON="1")
+        subprocess.run([sys.executable, "-c", "import sys; from api.cli import main; sys.exit(main())", "daemon",
+                        "start", "--idle", "600"], check=True, env=daemon_env, capture_output=True)
+    try:
+        for case in cases(args.quick) + (big_cases() if args.big else []):
+            if args.only and case[0] not in args.only:
+                continue
+            row = bench_case(*case, args.runs, args.vs_blender, daemon_env)
+            rows.append(row)
+            ratio = f"  {row['speedup_vs_blender']}x vs Blender {row['blender_bake_s']} s" if args.vs_blender else ""
+            warm = f"  warm {row['warm_median_s']:6.3f} s" if row["warm_median_s"] else ""
+            print(f"{row['case']:<30} {row['median_s']:8.3f} s{warm}  peak {row['peak_rss_mib']:5d} MiB  "
+                  f"{row['rays_per_s'] / 1e6:6.1f} Mrays/s{ratio}", flush=True)
+            print("    " + "  ".join(f"{k} {v:.3f}" for k, v in row["stages"].items()), flush=True)
+    finally:
+        if daemon_env is not None:
+            subprocess.run([sys.executable, "-c", "import sys; from api.cli import main; sys.exit(main())",
+                            "daemon", "stop"], env=daemon_env, capture_output=True)
     RESULTS.mkdir(exist_ok=True)
     previous = sorted(RESULTS.glob("bench-*.json"))
     path = RESULTS / time.strftime("bench-%Y%m%d-%H%M%S.json")
