@@ -48,6 +48,9 @@ def cases(quick: bool):
     if not quick:
         low, high = sphere_pair(8)
         out.append(("sphere8-4096", low, high, 4096, SPHERE_RAYS + ["--space", "object"], 0.07))
+        # AO alone, 64 rays per texel (Blender: an AO bake at 64 samples, about 20 s at 1024² for 124k -> 3k)
+        out.append(("sphere8-ao-1024", low, high, 1024,
+                    SPHERE_RAYS + ["--space", "object", "--maps", "ao", "--ao-rays", "64"], 0.07))
     return out
 
 
@@ -113,6 +116,8 @@ def bench_case(name, low, high, size, extra, distance, runs, blender, daemon_env
                    "--max-ray", str(2 * distance), "--margin", "16"]
             if "--samples" in extra:
                 cmd += ["--samples", extra[extra.index("--samples") + 1]]
+            if "--maps" in extra and extra[extra.index("--maps") + 1] == "ao":  # compare AO with Blender's AO
+                cmd += ["--type", "AO", "--samples", extra[extra.index("--ao-rays") + 1]]
             _, out = run_measured(cmd)
             line = [ln for ln in out.splitlines() if ln.startswith("{")][-1]
             row["blender_bake_s"] = json.loads(line)["bake_s"]
