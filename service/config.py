@@ -81,6 +81,10 @@ class ServiceConfig(BaseSettings):
         2.0, ge=0, description="Seconds a worker has to stop a canceled bake before it is killed and replaced."
     )
     poll_interval: float = Field(0.1, gt=0, description="Seconds an idle worker waits between looks at the queue.")
+    job_timeout: float | None = Field(
+        3600.0, gt=0, description="Seconds one attempt of a bake may run; then it is stopped, its job failed with "
+                                  "the reason and its worker replaced. Empty: no limit."
+    )
 
     # Limits (each refusal names the variable).
     max_upload_bytes: int = Field(512 * 2**20, ge=1, description="Total bytes of the files in one submission.")
@@ -106,7 +110,7 @@ class ServiceConfig(BaseSettings):
             value = value.split(",")
         return [k.strip() for k in value if k and k.strip()]
 
-    @field_validator("database_url", "storage", "queue", "s3_endpoint_url", "s3_region", mode="before")
+    @field_validator("database_url", "storage", "queue", "s3_endpoint_url", "s3_region", "job_timeout", mode="before")
     @classmethod
     def _empty_is_unset(cls, value):
         # Compose files pass `VAR: ${VAR:-}`: an empty value means the default.

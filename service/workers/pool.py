@@ -190,6 +190,31 @@ class WorkerPool:
                 log.warning("job %s: %s", job_id, reason)
                 slot.process.kill()
 
+    def _enforce_time_limit(self) -> None:
+        """Fail a bake that has run past MESHBAKE_JOB_TIMEOUT and replace its worker: a stuck kernel does not
+        look at its cancel flag, so only the process can be stopped."""
+        limit = self.config.job_timeout
+        if not limit:
+            return
+        from ..jobs.models import utcnow
+        from ..problems import problem
+
+        by_id = {s.worker_id: s for s in self.slots if s.process is not None}
+        for job in self.store.list(None, status="running", limit=1000):
+            slot = by_id.get(job.lease_owner)
+            if slot is None:
+                continue  # another instance's worker
+            began = [e.at for e in self.store.events_after(job.id) if e.kind == "status" and e.status == "running"]
+            if not began or (utcnow() - began[-1]).total_seconds() <= limit:
+                continue
+            detail = (f"the bake ran longer than the time limit of {limit:g} s (MESHBAKE_JOB_TIMEOUT) and was "
+                      "stopped; its worker was replaced")
+            if self.store.fail(job.id, slot.worker_id, problem(422, "Time limit exceeded", detail,
+                                                               slug="time-limit-exceeded",
+                                                               limit="MESHBAKE_JOB_TIMEOUT", limit_value=limit)):
+                log.warning("job %s: %s", job.id, detail)
+                slot.process.kill()
+
     def _monitor(self) -> None:
         last_expiry = 0.0
         while not self._stopping.is_set():
@@ -200,6 +225,7 @@ class WorkerPool:
                     if slot.process is None and not self._stopping.is_set() and time.monotonic() >= slot.respawn_at:
                         self._spawn(slot)
                 self._enforce_cancels()
+                self._enforce_time_limit()
                 if time.monotonic() - last_expiry >= self.EXPIRY_CHECK:
                     last_expiry = time.monotonic()
                     changes = self.store.requeue_expired(self.config.max_attempts)
