@@ -50,6 +50,12 @@ class Service:
             self.pool = WorkerPool(config, self.store, self.metrics, work_root=self.data / "work")
         self.webhooks = WebhookSender(config, self.store, self.metrics)
         self.files_lock = threading.Lock()  # between storing uploads for a new job and sweeping unreferenced files
+        self._sweep_lock = self.files_lock
+        if config.distributed and self.engine.dialect.name == "postgresql":
+            # Several API replicas share the files: submissions hold the lock shared (they run side by side), a
+            # sweep holds it exclusively, across every process on the database.
+            self.files_lock = AdvisoryLock(self.engine, shared=True)
+            self._sweep_lock = AdvisoryLock(self.engine, shared=False)
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._started = False
@@ -131,7 +137,7 @@ class Service:
         """Delete results and uploads that no remaining (unexpired) job refers to."""
         from .jobs.service import result_prefix
 
-        with self.files_lock:
+        with self._sweep_lock:
             for key in set(result_keys) - self.store.referenced_results(list(set(result_keys))):
                 for name in list(self.storage.list(result_prefix(key))):
                     self.storage.delete(name)
@@ -171,6 +177,44 @@ class Service:
                     self.metrics.finished(event.status, seconds)
             except Exception:
                 log.exception("metrics follower failed")
+
+
+class AdvisoryLock:
+    """A PostgreSQL session-level advisory lock, shared or exclusive, as a context manager. It lives on a pooled
+    connection of its own for as long as it is held, and goes with that connection if the process dies."""
+
+    KEY = 0x6D62_6669  # "mbfi": the files of uploads and results
+
+    def __init__(self, engine, *, shared: bool):
+        self.engine, self.shared = engine, shared
+        self._local = threading.local()
+
+    def __enter__(self):
+        from sqlalchemy import text
+
+        conn = self.engine.connect()
+        try:
+            conn.execute(text(f"SELECT pg_advisory_lock{'_shared' if self.shared else ''}(:k)"), {"k": self.KEY})
+            conn.commit()
+        except BaseException:
+            conn.close()
+            raise
+        self._local.__dict__.setdefault("held", []).append(conn)
+        return self
+
+    def __exit__(self, *exc):
+        from sqlalchemy import text
+
+        conn = self._local.held.pop()
+        try:
+            conn.execute(text(f"SELECT pg_advisory_unlock{'_shared' if self.shared else ''}(:k)"), {"k": self.KEY})
+            conn.commit()
+        except BaseException:
+            conn.invalidate()  # never back to the pool with the lock still held
+            raise
+        finally:
+            conn.close()
+        return False
 
 
 class RemoteWorkers:

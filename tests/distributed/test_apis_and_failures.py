@@ -128,3 +128,47 @@ def test_storage_failures_retry_then_dead_letter_and_input_faults_fail_at_once(
         assert bad["id"] not in [m.args[0] for m in queue.dead_letters()]
         assert queue.present_job_ids() == set()
         queue.close()
+
+
+@pytest.mark.redis
+@pytest.mark.postgres
+def test_worker_supervisor_replaces_a_bake_deaf_to_cancel_and_a_killed_bake_process(
+        make_stack, pg_url, redis_ns, tmp_path, spot_low, spot_high):
+    """As in embedded mode: a bake that ignores its cancel has its process replaced after MESHBAKE_CANCEL_GRACE,
+    and a bake process killed by SIGKILL is seen by its supervisor at once (no lease to wait out), its job queued
+    again with the exit's reason."""
+    import os
+    import signal
+
+    from tests.api.server import pid_alive
+
+    stack = make_stack(database_url=pg_url, queue_url=REDIS_URL, namespace=redis_ns, storage=str(tmp_path / "shared"),
+                       extra={"MESHBAKE_CANCEL_GRACE": "1", "MESHBAKE_LEASE_SECONDS": "60"})
+    api = stack.api()
+    worker = stack.worker("worker", env={"MESHBAKE_TEST_HOOK": "hang:120"})
+    stack.wait_warm(api, 1)
+    store = stack.store()
+    with api.client() as c:
+        deaf = submit(c, spot_low, spot_high, {**SMALL, "seed": 1}).json()
+        wait_running(c, deaf["id"])
+        pid = store.get(deaf["id"]).worker_pid
+        c.post(f"/v1/bakes/{deaf['id']}/cancel")
+        done = wait_status(c, deaf["id"], timeout=60)
+        assert done["status"] == "canceled"
+        last = [e for e in sse_events(c, deaf["id"]) if e["event"] == "status"][-1]
+        assert "worker was replaced" in last["data"]["detail"]["reason"]
+        deadline = time.monotonic() + 30
+        while pid_alive(pid):
+            assert time.monotonic() < deadline, "the deaf bake's process is still alive"
+            time.sleep(0.1)
+
+        killed = submit(c, spot_low, spot_high, {**SMALL, "seed": 2}).json()  # the new process takes it
+        wait_running(c, killed["id"])
+        pid = store.get(killed["id"]).worker_pid
+        os.kill(pid, signal.SIGKILL)
+        done = wait_status(c, killed["id"], timeout=300)
+        assert done["status"] == "succeeded" and done["attempts"] == 2, done
+        events = [e for e in sse_events(c, killed["id"]) if e["event"] == "status"]
+        assert [e["data"]["status"] for e in events] == ["queued", "running", "queued", "running", "succeeded"]
+        assert "worker exited with signal 9 (SIGKILL)" in events[2]["data"]["detail"]["reason"]
+        assert worker.alive()

@@ -123,3 +123,32 @@ def test_a_duplicate_message_bakes_nothing(jobs):
     for job_id in ("done", "elsewhere", "deleted"):
         assert handle_message(ctx, job_id) is None
     assert jobs.get("done").attempts == 1 and jobs.get("elsewhere").lease_owner == "other"
+
+
+@pytest.mark.postgres
+def test_the_files_lock_spans_processes_on_postgres(pg_url):
+    """Distributed mode's lock between submissions (shared) and sweeps (exclusive) is the database's, so a sweep on
+    one API replica never removes an upload that a submission on another is about to use."""
+    import psycopg
+
+    from service.runtime import AdvisoryLock
+
+    engine = make_engine(pg_url)
+    try:
+        other = psycopg.connect("host=127.0.0.1 port=5432 user=postgres dbname=test", autocommit=True)
+        held = lambda: not other.execute("SELECT pg_try_advisory_lock(%s)", (AdvisoryLock.KEY,)).fetchone()[0]  # noqa: E731
+        shared_only = lambda: other.execute("SELECT pg_try_advisory_lock_shared(%s)",  # noqa: E731
+                                            (AdvisoryLock.KEY,)).fetchone()[0]
+        with AdvisoryLock(engine, shared=True), AdvisoryLock(engine, shared=True):  # submissions side by side
+            assert held()  # a sweep elsewhere would wait
+            assert shared_only()  # another submission would not
+            other.execute("SELECT pg_advisory_unlock_shared(%s)", (AdvisoryLock.KEY,))
+        assert not held()
+        other.execute("SELECT pg_advisory_unlock(%s)", (AdvisoryLock.KEY,))
+        with AdvisoryLock(engine, shared=False):
+            assert not shared_only()
+        assert shared_only()
+        other.execute("SELECT pg_advisory_unlock_shared(%s)", (AdvisoryLock.KEY,))
+        other.close()
+    finally:
+        engine.dispose()
