@@ -78,27 +78,39 @@ def _build_records(corners, rec):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _intersect(records, r, ox, oy, oz, dx, dy, dz):
-    """Ray o + t·d against record r. Returns (t, b1, b2); t is NaN on a miss. b1, b2 weigh vertices 1 and 2.
+def _intersect(records, r, ox, oy, oz, dx, dy, dz, t_lo, t_hi, t_best):
+    """Ray o + t·d against record r, for t in [t_lo, t_hi] and below t_best.
 
-    The two dominant axes are picked by multiplying with 0/1 masks, not by branching: each triangle has its own
-    axes, and branches on them mispredict (measured: 5× slower per test).
+    Returns (t, b1, b2), t NaN on a miss; b1, b2 weigh vertices 1 and 2. The tests run on quantities scaled by
+    |n·d|, so the one division happens only for a hit (measured: a third of the cast was divisions). The two
+    dominant axes are picked with 0/1 masks, not branches: each triangle has its own axes, and branches on them
+    mispredict (measured: 5x slower per test).
     """
     nx = records[r, R_NX]
     ny = records[r, R_NY]
     nz = records[r, R_NZ]
-    t = -(nx * ox + ny * oy + nz * oz + records[r, R_D]) / (nx * dx + ny * dy + nz * dz)
-    hx = ox + t * dx
-    hy = oy + t * dy
-    hz = oz + t * dz
+    den = nx * dx + ny * dy + nz * dz
+    num = -(nx * ox + ny * oy + nz * oz + records[r, R_D])
+    if den < 0.0:
+        den = -den
+        num = -num
+    # num = t·den with den > 0: every range check on t becomes one on num. NaN fails them all.
+    if not (den > 0.0 and num >= t_lo * den and num <= t_hi * den and num < t_best * den):
+        return math.nan, 0.0, 0.0
     a1 = records[r, R_I1]
     a2 = records[r, R_I2]
-    pu = hx * (a1 == 0.0) + hy * (a1 == 1.0) + hz * (a1 == 2.0) - records[r, R_P0]
-    pv = hx * (a2 == 0.0) + hy * (a2 == 1.0) + hz * (a2 == 2.0) - records[r, R_P1]
+    o1 = ox * (a1 == 0.0) + oy * (a1 == 1.0) + oz * (a1 == 2.0)
+    d1 = dx * (a1 == 0.0) + dy * (a1 == 1.0) + dz * (a1 == 2.0)
+    o2 = ox * (a2 == 0.0) + oy * (a2 == 1.0) + oz * (a2 == 2.0)
+    d2 = dx * (a2 == 0.0) + dy * (a2 == 1.0) + dz * (a2 == 2.0)
+    pu = (o1 - records[r, R_P0]) * den + num * d1  # (hit − v0) on axis I1, times den
+    pv = (o2 - records[r, R_P1]) * den + num * d2
     b2 = records[r, R_CV] * pv - records[r, R_CU] * pu
     b1 = (pu - b2 * records[r, R_U2]) * records[r, R_INVU1]
-    if (b1 >= -_BARY_EPS) & (b2 >= -_BARY_EPS) & (b1 + b2 <= 1.0 + _BARY_EPS):
-        return t, b1, b2
+    eps = _BARY_EPS * den
+    if (b1 >= -eps) & (b2 >= -eps) & (b1 + b2 <= den + eps):
+        inv = 1.0 / den
+        return num * inv, b1 * inv, b2 * inv
     return math.nan, 0.0, 0.0
 
 
@@ -158,8 +170,8 @@ def _visit(offsets, tri_index, records, dims, ix, iy, iz, ox, oy, oz, dx, dy, dz
         tri = tri_index[k]
         if skip_back and records[tri, R_NX] * nx + records[tri, R_NY] * ny + records[tri, R_NZ] * nz < 0.0:
             continue
-        t, b1, b2 = _intersect(records, tri, ox, oy, oz, dx, dy, dz)
-        if t >= -tol and t <= tmax + tol and t < best_t:
+        t, b1, b2 = _intersect(records, tri, ox, oy, oz, dx, dy, dz, -tol, tmax + tol, best_t)
+        if t == t:
             best_t = max(t, 0.0)
             best_tri = tri
             best_b1 = b1
