@@ -445,14 +445,29 @@ def bake_files(low: str | Path, high: str | Path, outdir: str | Path, settings: 
 
 
 def warm_up() -> None:
-    """Compile or load every kernel from the cache with a tiny bake, so the first real job starts at once."""
+    """Compile or load every kernel from the cache with tiny bakes, so the first real job starts at once.
+
+    Every map, both ray rules, both spaces, cage and fallback paths, the fills and every encoder run once:
+    numba compiles per argument type, so this goes through the same code as a real job.
+    """
+    import tempfile
+
+    from .maps import REGISTRY
     from .mesh import smooth_normals
 
     positions = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], np.float64)
     triangles = np.array([[0, 1, 2], [0, 2, 3]], np.int32)
     uvs = positions[triangles][..., :2].copy()
     quad = Mesh(positions, triangles, smooth_normals(positions, triangles), uvs, source="warm-up")
-    for space in ("tangent", "object"):
-        for rays in ("outside-in", "nearest"):
-            bake(quad, quad, BakeSettings(size=8, space=space, rays=rays, front=0.1, back=0.1))
-    bake(quad, quad, BakeSettings(size=8, front=0.1, back=0.1, fill=True, samples=4, cage_offset=0.05))
+    every_map = ",".join(REGISTRY)
+    runs = [BakeSettings(size=8, space=space, rays=rays, front=0.1, back=0.1)
+            for space in ("tangent", "object") for rays in ("outside-in", "nearest")]
+    runs += [BakeSettings(size=8, front=0.1, back=0.1, fill=True, samples=4, cage_offset=0.05, maps=every_map,
+                          ao_rays=2, fallback="nearest"),
+             BakeSettings(size=8, front=0.1, back=0.1, bitangent="per-vertex", tangents="per-triangle",
+                          maps=every_map, ao_rays=2)]
+    with tempfile.TemporaryDirectory(prefix="meshbake-warm-up-") as tmp:
+        for settings in runs:
+            result = bake(quad, quad, settings)
+            for fmt in ("png16", "png8", "exr"):
+                write_outputs(result, tmp, settings.model_copy(update={"format": fmt}))
