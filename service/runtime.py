@@ -64,7 +64,9 @@ class Service:
     def start(self) -> None:
         self.store.create_schema()
         shutil.rmtree(self.data / "ingest", ignore_errors=True)
-        self.storage.sweep_tmp(0)
+        # Partial writes a crash left behind. A storage shared with other processes (distributed mode) may hold
+        # their writes in progress: only old ones are swept there.
+        self.storage.sweep_tmp(3600 if self.queue is not None else 0)
         self.pool.start()
         if self.reconciler is not None:
             self.reconciler.start()

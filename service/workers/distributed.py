@@ -60,6 +60,11 @@ def handle_message(ctx, job_id: str) -> None:
     except SQLAlchemyError as exc:  # the database is away: the message comes back after its backoff
         raise RetryLater(f"job store unreachable: {type(exc).__name__}") from exc
     if job is None:
+        now = store.get(job_id)
+        if now is not None and now.status == FAILED and _given_up(now):
+            # A stale message of a job given up on the infrastructure (a dead worker's, handed back by Dramatiq):
+            # it joins the job's other messages among the dead letters.
+            raise GiveUp(now.error.get("detail", "given up"))
         log.info("job %s: not queued (finished, running elsewhere, canceled or deleted); message dropped", job_id)
         return
     try:
@@ -82,8 +87,13 @@ def handle_message(ctx, job_id: str) -> None:
         if reason.startswith("storage unreachable"):
             raise RetryLater(reason)
         ctx["queue"].enqueue(job_id)  # given back at shutdown: a new message, then this one is acked
-    elif after.status == FAILED and (after.error or {}).get("type", "").endswith(":infrastructure"):
+    elif after.status == FAILED and _given_up(after):
         raise GiveUp(after.error.get("detail", "infrastructure failure"))
+
+
+def _given_up(job) -> bool:
+    """Failed after its tries were spent on the infrastructure: storage unreachable, or its workers lost."""
+    return (job.error or {}).get("type", "").endswith((":infrastructure", ":worker-lost"))
 
 
 def process_main(config_json: str, spec: WorkerSpec, ready) -> None:
@@ -172,7 +182,8 @@ def main(config, *, processes: int = 1) -> int:
     queue = DramatiqQueue(config)
     threads = config.threads or max(1, _cores() // processes)
     config = config.model_copy(update={"threads": threads})
-    pool = WorkerPool(config, store, _NoMetrics(), work_root=data / "work",
+    _clear_stale_work(data / "work")
+    pool = WorkerPool(config, store, _NoMetrics(), work_root=data / "work" / f"worker-{os.getpid()}",
                       target=functools.partial(process_main, config.model_dump_json()),
                       on_requeued=queue.enqueue_many, processes=processes)
     reconciler = Reconciler(store, queue, config)
@@ -208,6 +219,16 @@ def main(config, *, processes: int = 1) -> int:
         store.engine.dispose()
         queue.close()
     return 0
+
+
+def _clear_stale_work(root: Path) -> None:
+    """Scratch folders of `meshbake worker`s on this machine that are gone (several may share one DATA)."""
+    import shutil
+
+    for folder in root.glob("worker-*") if root.is_dir() else []:
+        pid = folder.name.partition("-")[2]
+        if pid.isdigit() and not Path(f"/proc/{pid}").exists():
+            shutil.rmtree(folder, ignore_errors=True)
 
 
 def _cores() -> int:

@@ -123,6 +123,17 @@ def test_a_duplicate_message_bakes_nothing(jobs):
     for job_id in ("done", "elsewhere", "deleted"):
         assert handle_message(ctx, job_id) is None
     assert jobs.get("done").attempts == 1 and jobs.get("elsewhere").lease_owner == "other"
+    # A stale message of a job given up after its workers were lost goes to the dead letters.
+    from service.queue.broker import GiveUp, retry_when
+
+    new(jobs, "lost")
+    jobs.claim_job("lost", "gone", 30)
+    assert jobs.lost_worker("gone", "worker exited with signal 9 (SIGKILL)", max_attempts=1) == [("lost", "failed")]
+    with pytest.raises(GiveUp):
+        handle_message(ctx, "lost")
+    from service.queue.broker import RetryLater
+
+    assert not retry_when(0, GiveUp("x")) and retry_when(0, RetryLater("x"))
 
 
 @pytest.mark.postgres
