@@ -3,8 +3,9 @@
 A preview is made once per map and size, stored beside the result (results/<key>/preview-…png, so the retention
 sweep removes it with the result) and served from there afterwards. PNG maps are box-reduced by Pillow on their
 stored (encoded) values; EXR maps are read with OpenEXR as floats and shrunk by baker.encode.to_preview_png, with
-the sRGB transfer applied to colour maps. A map whose values leave [0, 1] (raw heights or curvature in EXR) is
-shown stretched over its own range, and the preview says so (`scale`).
+the sRGB transfer applied to colour maps. The maps measured in object-space units (height, curvature, thickness)
+hold raw values in EXR, and any EXR may leave [0, 1]: those are shown stretched over their own range, and the
+preview says so (`scale`), since clipped to [0, 1] they would be all but black.
 """
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from .jobs import service as jobs
 from .jobs.service import result_prefix
 
 MIN_SIDE, MAX_SIDE, DEFAULT_SIDE = 16, 2048, 512
+RAW_IN_EXR = frozenset({"height", "curvature", "thickness"})  # baker/maps.py: raw object-space values in EXR
 INPUT_MEDIA_TYPES = {"obj": "text/plain", "gltf": "model/gltf+json", "glb": "model/gltf-binary"}
 
 
@@ -57,7 +59,7 @@ def _png_preview(path_or_file, max_side: int) -> Preview:
     return Preview(to_preview_png(a, max_side, "linear"), None)
 
 
-def _exr_preview(path: str, colorspace: str, max_side: int) -> Preview:
+def _exr_preview(path: str, colorspace: str, max_side: int, stretch: bool = False) -> Preview:
     import OpenEXR
 
     from baker.encode import to_preview_png
@@ -72,7 +74,7 @@ def _exr_preview(path: str, colorspace: str, max_side: int) -> Preview:
     img = np.nan_to_num(img, nan=0.0, posinf=0.0, neginf=0.0)
     lo, hi = float(img.min()), float(img.max())
     scale = None
-    if lo < -1e-6 or hi > 1.0 + 1e-6:
+    if stretch or lo < -1e-6 or hi > 1.0 + 1e-6:
         scale = (lo, hi)
         img = (img - lo) / ((hi - lo) or 1.0)
         colorspace = "linear"
@@ -102,7 +104,7 @@ def preview(svc, job_id: str, owner: str, filename: str, max_side: int = DEFAULT
             result = _png_preview(f, max_side)
     else:
         if ref.path is not None:
-            result = _exr_preview(str(ref.path), _colorspace(map_name), max_side)
+            result = _exr_preview(str(ref.path), _colorspace(map_name), max_side, map_name in RAW_IN_EXR)
         else:  # OpenEXR reads files by name: copy the object out first
             import tempfile
 
@@ -110,7 +112,7 @@ def preview(svc, job_id: str, owner: str, filename: str, max_side: int = DEFAULT
                 while chunk := src.read(1 << 20):
                     tmp.write(chunk)
                 tmp.flush()
-                result = _exr_preview(tmp.name, _colorspace(map_name), max_side)
+                result = _exr_preview(tmp.name, _colorspace(map_name), max_side, map_name in RAW_IN_EXR)
 
     with svc.files_lock:  # not while a sweep removes this result: store only beside a whole result
         if svc.storage.exists(result_prefix(job.result_key) + "report.json"):

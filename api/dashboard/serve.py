@@ -5,10 +5,14 @@ for the API key that it then sends with every API call. Everything else passes t
 """
 from __future__ import annotations
 
+import mimetypes
 from pathlib import Path
 
-from starlette.responses import HTMLResponse
+from starlette.exceptions import HTTPException
+from starlette.responses import HTMLResponse, JSONResponse
 from starlette.staticfiles import StaticFiles
+
+from service.problems import problem
 
 DIST = Path(__file__).resolve().parent / "dist"
 PREFIX = "/dashboard/"
@@ -43,11 +47,28 @@ class DashboardMiddleware:
             status = 503 if path in ("/", "/index.html") else 404
             return await HTMLResponse(NOT_BUILT, status_code=status)(scope, receive, send)
         rest = "/index.html" if not path.startswith(PREFIX) else "/" + path[len(PREFIX):]
+        extra = list(HEADERS)
+        # The build writes a gzipped copy beside each script and stylesheet: send it where the browser takes gzip.
+        accepts = next((v for k, v in scope.get("headers", []) if k == b"accept-encoding"), b"")
+        if rest != "/index.html" and b"gzip" in accepts and ".." not in rest and (self.dist / (rest[1:] + ".gz")).is_file():
+            media = mimetypes.guess_type(rest)[0] or "application/octet-stream"
+            if media.startswith("text/") or media.endswith("javascript"):
+                media += "; charset=utf-8"
+            rest += ".gz"
+            extra += [(b"content-type", media.encode()), (b"content-encoding", b"gzip"), (b"vary", b"accept-encoding")]
 
         async def send_with_headers(message):
-            if message["type"] == "http.response.start":
+            if message["type"] == "http.response.start" and message["status"] < 300:
+                names = {h[0] for h in extra}
+                message["headers"] = [h for h in message.get("headers", []) if h[0].lower() not in names] + extra
+            elif message["type"] == "http.response.start":
                 names = {h[0] for h in HEADERS}
                 message["headers"] = [h for h in message.get("headers", []) if h[0].lower() not in names] + HEADERS
             await send(message)
 
-        await self.files({**scope, "path": rest, "root_path": ""}, receive, send_with_headers)
+        try:
+            await self.files({**scope, "path": rest, "root_path": ""}, receive, send_with_headers)
+        except HTTPException as exc:  # outside the app's handlers: answer as the API does
+            body = problem(exc.status_code, "Not found", f"no such file in the dashboard: {path}", slug="not-found")
+            await JSONResponse(body, status_code=exc.status_code,
+                               media_type="application/problem+json")(scope, receive, send)

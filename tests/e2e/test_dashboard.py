@@ -107,6 +107,7 @@ def test_the_form_shows_every_setting_with_its_name_description_and_default(dash
     outline = page.evaluate("getComputedStyle(document.querySelector('.drop[data-role=low]')).outlineStyle")
     assert outline == "solid"  # the zone shows the focus
     page.screenshot(path=str(artifact("form.png")), full_page=True)
+    assert page.evaluate(pixels.LOW_CONTRAST_JS, 4.5) == []
     page.errors.check()
 
 
@@ -219,6 +220,7 @@ def test_submit_spot_watch_it_succeed_and_judge_it_on_the_model(dash_server, pag
     expected_source = "glb" if any(o["filename"] == "low_baked.glb" for o in bake["outputs"]) else "input"
     assert viewer.get_attribute("data-source") == expected_source
     page.screenshot(path=str(artifact("job-page.png")), full_page=True)
+    assert page.evaluate(pixels.LOW_CONTRAST_JS, 4.5) == []
     canvas = page.locator("canvas.viewport")
     canvas.scroll_into_view_if_needed()
     box = canvas.bounding_box()
@@ -294,7 +296,10 @@ def test_submit_spot_watch_it_succeed_and_judge_it_on_the_model(dash_server, pag
     page.check("input[data-toggle=high]")
     page.wait_for_selector(".viewer[data-high=true]")
     page.wait_for_function("() => document.querySelector('.viewer-status').hidden")
-    both = pixels.mesh_mask(shot("high-beside"), exclude=widgets)
+    legend = page.locator(".viewer .legend").bounding_box()
+    labelled = widgets + [(int(legend["x"] - box["x"]) - 2, int(legend["y"] - box["y"]) - 2, int(legend["width"]) + 4,
+                           int(legend["height"]) + 4)]
+    both = pixels.mesh_mask(shot("high-beside"), exclude=labelled)
     assert pixels.aspect(both) > 1.5 * pixels.aspect(alone), (pixels.aspect(both), pixels.aspect(alone))
     page.errors.check()
 

@@ -95,6 +95,13 @@ async def _page_checks(app, dist, tmp_path):
         assert "script-src 'self'" in r.headers["content-security-policy"]
         assert r.headers["cache-control"] == "no-cache" and r.headers["x-content-type-options"] == "nosniff"
         assert (await c.get("/dashboard/main.js")).headers["content-type"].startswith("text/javascript")
+        import gzip
+        (dist / "main.js.gz").write_bytes(gzip.compress(b"export {}"))
+        r = await c.get("/dashboard/main.js", headers={"Accept-Encoding": "gzip"})
+        assert r.headers["content-encoding"] == "gzip" and r.text == "export {}"
+        assert r.headers["content-type"].startswith("text/javascript") and r.headers["vary"] == "accept-encoding"
+        r = await c.get("/dashboard/main.js", headers={"Accept-Encoding": "identity"})
+        assert "content-encoding" not in r.headers and r.text == "export {}"
         for path in ("/dashboard/../secret.txt", "/dashboard/%2e%2e/secret.txt", "/dashboard/..%2fsecret.txt"):
             r = await c.get(path)
             assert r.status_code == 404 and r.text != "no", path
@@ -146,7 +153,7 @@ def test_preview_refusals_are_problems(client, done):
 
 
 def test_exr_maps_have_previews(client):
-    job = bake(client, {"size": 64, "front": 0.06, "back": 0.06, "format": "exr", "maps": ["normal", "miss"]})
+    job = bake(client, {"size": 64, "front": 0.06, "back": 0.06, "format": "exr", "maps": ["normal", "height"]})
     assert job["status"] == "succeeded", job
     names = {o["filename"] for o in job["outputs"]}
     assert "normal.exr" in names
@@ -154,6 +161,11 @@ def test_exr_maps_have_previews(client):
     assert img.shape == (64, 64, 3)
     exr_png = np.asarray(Image.open(io.BytesIO(client.get(f"/v1/bakes/{job['id']}/previews/normal.exr").content)))
     assert 100 < exr_png[..., 2].mean() < 256  # normals point out: blue high
+    # Height in EXR is raw distance: the preview stretches it over its range and says which.
+    height = client.get(f"/v1/bakes/{job['id']}/previews/height.exr")
+    lo, hi = (float(v) for v in height.headers["x-preview-scale"].split())
+    assert lo < hi <= 0.06 + 1e-6
+    assert png(height).max() >= 250
 
 
 def test_an_exr_outside_0_1_is_stretched_and_says_so(tmp_path):

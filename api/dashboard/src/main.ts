@@ -26,7 +26,7 @@ function askForKey(problem: Problem | null): void {
   const input = h("input", { type: "password", id: "api-key", autocomplete: "off", required: true,
     "aria-describedby": "api-key-help api-key-error", spellcheck: "false" });
   const error = h("p", { class: "field-error", id: "api-key-error", role: "alert",
-    hidden: !(problem && getKey()) }, problem?.detail ?? "");
+    hidden: !(problem && getKey()) }, problem ? `The server refused that key: ${problem.detail}.` : "");
   const form = h("form", { class: "panel key-form", "aria-labelledby": "key-title", onsubmit: (e: Event) => {
     e.preventDefault();
     const key = input.value.trim();

@@ -45,7 +45,7 @@ export const LABELS: Record<string, { label: string; choices?: Record<string, st
 };
 
 /** The fields the form shows first; every other field of the schema goes under "More settings". */
-export const MAIN_FIELDS = ["preset", "green", "size", "maps", "space", "front", "back", "samples", "padding",
+export const MAIN_FIELDS = ["preset", "green", "maps", "size", "padding", "front", "back", "samples", "space",
   "format"];
 
 export const SIZES = [256, 512, 1024, 2048, 4096, 8192];

@@ -33,6 +33,7 @@ export class Viewer {
   private tools: HTMLElement;
   private note: HTMLElement;
   private lightPad: HTMLCanvasElement;
+  private legend: HTMLElement;
   private renderer: THREE.WebGLRenderer | null = null;
   private scene = new THREE.Scene();
   private camera = new THREE.PerspectiveCamera(30, 1.5, 0.01, 100);
@@ -70,9 +71,10 @@ export class Viewer {
       "aria-roledescription": "light direction control",
       "aria-label": "Light direction: drag, or use the arrow keys" });
     this.tools = h("div", { class: "viewer-tools" });
+    this.legend = h("p", { class: "legend", hidden: true }, "Left: the low mesh with the maps · Right: the high mesh");
     this.note = h("p", { class: "viewer-note muted" });
     this.element = h("div", { class: "viewer", "data-state": "loading" },
-      h("div", { class: "stage" }, this.canvas, this.status,
+      h("div", { class: "stage" }, this.canvas, this.status, this.legend,
         h("div", { class: "pad-wrap" }, this.lightPad, h("span", { class: "pad-label", "aria-hidden": "true" }, "Light"))),
       h("p", { class: "help", id: helpId }, "Drag to orbit, scroll to zoom, Shift+drag (or the light ball) to move the ",
         "light. Keys on the view: arrows orbit, Shift+arrows move the light, + and − zoom."),
@@ -317,6 +319,7 @@ export class Viewer {
       }
     }
     if (this.high) this.high.visible = on;
+    this.legend.hidden = !on;
     this.element.dataset.high = String(on);
     this.frame();
   }
