@@ -2,12 +2,14 @@
 responses: the service's and the baker's errors, FastAPI's own (404, 405, validation), and anything unexpected."""
 from __future__ import annotations
 
+import errno
 import logging
 from http import HTTPStatus
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from baker.errors import BakeError
@@ -75,7 +77,33 @@ async def _validation_error(request: Request, exc: RequestValidationError):
     return problem_response(body)
 
 
+_FULL = (errno.ENOSPC, errno.EDQUOT)
+_READ_ONLY = (errno.EROFS,)
+
+
+def storage_problem(exc: BaseException) -> dict | None:
+    """A 507 for a full disk and a 503 for a read-only one, found anywhere in the exception's chain (an OSError
+    from a file write, or SQLite's 'database or disk is full' / 'readonly database' through SQLAlchemy)."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        code = getattr(exc, "errno", None)
+        text = str(exc).lower()
+        if code in _FULL or "database or disk is full" in text:
+            return problem(507, "Insufficient storage", "the server's data folder is full; the request was not "
+                           "stored and nothing stored before was changed. Try again later", slug="storage-full")
+        if code in _READ_ONLY or "readonly database" in text or "read-only file system" in text:
+            return problem(503, "Storage unavailable", "the server's data folder is read-only; the request was not "
+                           "stored and nothing stored before was changed. Try again later", slug="storage-read-only")
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
 async def _unexpected(request: Request, exc: Exception):
+    found = storage_problem(exc)
+    if found is not None:
+        log.error("%s %s: %s (%s)", request.method, request.url.path, found["title"], exc)
+        return problem_response(found, {"Retry-After": "30"})
     log.exception("unhandled error on %s %s", request.method, request.url.path)
     return problem_response(problem(500, "Internal server error", "the server failed; the error is logged",
                                     slug="internal"))
@@ -86,6 +114,10 @@ def install(app: FastAPI) -> None:
     app.add_exception_handler(BakeError, _service_error)
     app.add_exception_handler(StarletteHTTPException, _http_error)
     app.add_exception_handler(RequestValidationError, _validation_error)
+    # OSError and the database's operational errors have handlers of their own, so that a full or read-only disk
+    # is answered (507, 503) like any problem; Exception's handler runs last, and its error is raised again.
+    app.add_exception_handler(OSError, _unexpected)
+    app.add_exception_handler(OperationalError, _unexpected)
     app.add_exception_handler(Exception, _unexpected)
 
 
