@@ -450,7 +450,7 @@ def _write_exr(path: Path, img: np.ndarray, half: bool) -> None:
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     tmp = _temp_path(path)
     try:
-        with OpenEXR.File(header, channels) as exr:
+        with OpenEXR.File(header, channels, num_threads=_workers()) as exr:  # its default is none
             exr.write(str(tmp))
         os.replace(tmp, path)
     except BaseException:
