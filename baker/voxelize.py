@@ -84,13 +84,14 @@ def voxelize(positions: np.ndarray, triangles: np.ndarray, resolution: int | Non
     lo = corners.min(axis=(0, 1))
     hi = corners.max(axis=(0, 1))
     origin, cell, dims = grid_shape(lo, hi, resolution or resolution_for(len(triangles)))
-    counts = _count_voxels(corners, origin, cell, dims)
+    counts = np.zeros(len(triangles), np.int64)
+    _touched_voxels(corners, origin, cell, dims, counts, np.empty(0, np.int64), False)
     starts = np.zeros(len(triangles) + 1, np.int64)
     np.cumsum(counts, out=starts[1:])
     if starts[-1] >= 2**31:
         raise ValueError("too many voxel records; lower the grid resolution")
     voxel_of = np.empty(starts[-1], np.int64)
-    _list_voxels(corners, origin, cell, dims, starts, voxel_of)
+    _touched_voxels(corners, origin, cell, dims, starts, voxel_of, True)
     offsets, tri_index = _csr_by_voxel(voxel_of, starts, int(np.prod(dims)))
     return Grid(origin, float(cell), dims, offsets, tri_index, build_records(corners))
 
@@ -150,44 +151,27 @@ def _cell_range(lo, hi, origin, cell, dim):
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _count_voxels(corners, origin, cell, dims):
-    n = corners.shape[0]
-    counts = np.zeros(n, np.int64)
-    h = 0.5 * cell * (1.0 + _GROW)
-    for t in prange(n):
-        tri = corners[t]
-        x0, x1 = _cell_range(tri[:, 0].min(), tri[:, 0].max(), origin[0], cell, dims[0])
-        y0, y1 = _cell_range(tri[:, 1].min(), tri[:, 1].max(), origin[1], cell, dims[1])
-        z0, z1 = _cell_range(tri[:, 2].min(), tri[:, 2].max(), origin[2], cell, dims[2])
-        c = 0
-        for x in range(x0, x1 + 1):
-            cx = origin[0] + (x + 0.5) * cell
-            for y in range(y0, y1 + 1):
-                cy = origin[1] + (y + 0.5) * cell
-                for z in range(z0, z1 + 1):
-                    if _tri_box_overlap(tri, cx, cy, origin[2] + (z + 0.5) * cell, h):
-                        c += 1
-        counts[t] = c
-    return counts
-
-
-@njit(cache=True, nogil=True, parallel=True)
-def _list_voxels(corners, origin, cell, dims, starts, voxel_of):
+def _touched_voxels(corners, origin, cell, dims, starts, voxel_of, write):
+    """Per triangle, the voxels of its bounding box that it touches. Pass one (write False) counts them into
+    starts[t]; pass two writes them into voxel_of from starts[t], each triangle into its own range."""
     h = 0.5 * cell * (1.0 + _GROW)
     for t in prange(corners.shape[0]):
         tri = corners[t]
         x0, x1 = _cell_range(tri[:, 0].min(), tri[:, 0].max(), origin[0], cell, dims[0])
         y0, y1 = _cell_range(tri[:, 1].min(), tri[:, 1].max(), origin[1], cell, dims[1])
         z0, z1 = _cell_range(tri[:, 2].min(), tri[:, 2].max(), origin[2], cell, dims[2])
-        k = starts[t]
+        k = starts[t] if write else 0
         for x in range(x0, x1 + 1):
             cx = origin[0] + (x + 0.5) * cell
             for y in range(y0, y1 + 1):
                 cy = origin[1] + (y + 0.5) * cell
                 for z in range(z0, z1 + 1):
                     if _tri_box_overlap(tri, cx, cy, origin[2] + (z + 0.5) * cell, h):
-                        voxel_of[k] = (x * dims[1] + y) * dims[2] + z
+                        if write:
+                            voxel_of[k] = (x * dims[1] + y) * dims[2] + z
                         k += 1
+        if not write:
+            starts[t] = k
 
 
 @njit(cache=True, nogil=True)
