@@ -65,28 +65,35 @@ def test_two_apis_one_database(make_stack, pg_url, redis_ns, tmp_path, spot_low,
 @pytest.mark.redis
 @pytest.mark.postgres
 def test_redis_restart_loses_no_queued_job(make_stack, pg_url, own_redis, tmp_path, spot_low, spot_high):
+    """Redis (the test's own, without persistence) restarts while one bake runs and two wait: every message is
+    lost. The worker reconnects, the reconciler sends the waiting jobs' messages again, and all of them succeed, each
+    in one attempt. A bake submitted while Redis is down is accepted too."""
     stack = make_stack(database_url=pg_url, queue_url=own_redis.url, namespace="meshbake",
                        storage=str(tmp_path / "shared"))
     api = stack.api()
+    stack.worker("worker", env={"MESHBAKE_TEST_HOOK": "stall:20"})  # holds the first bake while Redis restarts
+    stack.wait_warm(api, 1)
     with api.client() as c:
         ids = [submit(c, spot_low, spot_high, {**SMALL, "seed": i}).json()["id"] for i in range(3)]
+        wait_running(c, ids[0])
+        assert [c.get(f"/v1/bakes/{i}").json()["status"] for i in ids[1:]] == ["queued"] * 2
         queue = stack.queue()
-        assert queue.present_job_ids() == set(ids)  # one message each, and no worker yet to take them
+        assert queue.present_job_ids() == set(ids)  # the running one's message is held, unacked, by its worker
         queue.close()
 
         own_redis.stop()  # no persistence: the messages are gone
-        assert [c.get(f"/v1/bakes/{i}").json()["status"] for i in ids] == ["queued"] * 3  # the table is the truth
+        assert [c.get(f"/v1/bakes/{i}").json()["status"] for i in ids] == ["running", "queued", "queued"]
         r = c.get("/readyz")
         assert r.status_code == 503 and "queue" in r.json()["detail"]
-        late = submit(c, spot_low, spot_high, {**SMALL, "seed": 9})  # accepted: its message follows later
+        late = submit(c, spot_low, spot_high, {**SMALL, "seed": 9})  # accepted: the table has it, a message follows
         assert late.status_code == 202
         ids.append(late.json()["id"])
         own_redis.start()
 
-        stack.worker("worker")
         done = [wait_status(c, i, timeout=600) for i in ids]
-        assert [j["status"] for j in done] == ["succeeded"] * 4
+        assert [j["status"] for j in done] == ["succeeded"] * 4, [(j["status"], j["error"]) for j in done]
         assert all(j["attempts"] == 1 for j in done)
+        assert c.get("/readyz").status_code == 200
     assert "re-sent the messages" in api.log()
 
 

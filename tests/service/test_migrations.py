@@ -51,3 +51,29 @@ def test_a_database_from_before_migrations_is_adopted(db_url):
 
 def test_the_store_migrates_itself(store):
     assert current(store.engine) in heads()
+
+
+def test_processes_starting_together_migrate_once(db_url):
+    """API replicas and workers all migrate at start: the lock lets one run them while the others wait."""
+    import threading
+
+    engines = [make_engine(db_url) for _ in range(3)]
+    errors = []
+
+    def go(engine):
+        try:
+            upgrade(engine)
+        except Exception as exc:  # noqa: BLE001 - asserted on below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=go, args=(e,)) for e in engines]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(120)
+    try:
+        assert errors == []
+        assert current(engines[0]) in heads() and differences(engines[0]) == []
+    finally:
+        for e in engines:
+            e.dispose()
