@@ -3,13 +3,14 @@
 Conventions for every writer here:
 
 * ``image`` is float ``(H, W, C)`` with C in {1, 3, 4} (a 2-D array is taken as C = 1), row 0 is the
-  top of the image, and values are clipped to [0, 1]; NaN is written as 0.
+  top of the image. PNG clips values to [0, 1] and writes NaN as 0.
 * PNG quantises with ``round(v * 255)`` / ``round(v * 65535)``. For float32 input in [0, 1] the
   product is exact in float64 and is never a tie except at v = 0.5, so round-half-up (what the
   kernel does) and Python's round-half-even agree on every input.
 * ``colorspace="srgb"`` applies the sRGB transfer function (IEC 61966-2-1) before quantising
   and tags the PNG with an sRGB chunk; ``"linear"`` (data and normal maps) writes values as given.
-  EXR always stores the (clipped) float values as given, whatever the colorspace.
+  EXR always stores the float values exactly as given, whatever the colorspace, unclipped: the maps
+  in object-space units (height, curvature, thickness) keep their raw values there.
 
 Why the PNG encoder is ours: Pillow cannot write 16-bit RGB and pypng is slow. Rows are quantised
 and filtered by a parallel numba kernel, then the scanline bytes are deflated in chunks on a thread
@@ -274,7 +275,7 @@ def _png_rows_u8(img, channels, filt):
 def _box_downscale(img, factor):
     """Mean of each factor x factor box (partial boxes at the right/bottom edge average what they hold).
 
-    Values are clipped to [0, 1] (NaN -> 0) before averaging, like every writer here.
+    Values are clipped to [0, 1] (NaN -> 0) before averaging, as the PNG writers clip.
     """
     h, w, c = img.shape
     oh = (h + factor - 1) // factor
@@ -300,16 +301,14 @@ def _box_downscale(img, factor):
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _clipped_planes(img):
-    """(H, W, C) float32 -> (C, H, W) float32 planes clipped to [0, 1], NaN -> 0 (for EXR)."""
+def _planes(img):
+    """(H, W, C) float32 -> (C, H, W) float32 planes, values as given (for EXR)."""
     h, w, c = img.shape
     out = np.empty((c, h, w), np.float32)
     for y in prange(h):
         for x in range(w):
             for ch in range(c):
-                v = img[y, x, ch]
-                v = v if v > 0.0 else np.float32(0.0)
-                out[ch, y, x] = v if v < 1.0 else np.float32(1.0)
+                out[ch, y, x] = img[y, x, ch]
     return out
 
 
@@ -442,7 +441,7 @@ def _write_parts(path: Path, parts: list) -> None:
 def _write_exr(path: Path, img: np.ndarray, half: bool) -> None:
     import OpenEXR
 
-    planes = _clipped_planes(img)
+    planes = _planes(img)
     if half:
         planes = planes.astype(np.float16)
     names = ("Y",) if img.shape[2] == 1 else ("R", "G", "B", "A")[: img.shape[2]]
@@ -459,11 +458,11 @@ def _write_exr(path: Path, img: np.ndarray, half: bool) -> None:
 
 
 def write_image(path, image, format: str, colorspace: str = "linear", *, half: bool = False) -> Path:
-    """Write `image` (float (H, W, C), C in 1/3/4, [0, 1], row 0 on top) to `path`; return the Path.
+    """Write `image` (float (H, W, C), C in 1/3/4, row 0 on top) to `path`; return the Path.
 
-    format: "png8" | "png16" | "exr". colorspace: "linear" (data and normal maps) or "srgb" (colour
-    maps; PNG only, EXR stores linear floats as given). half=True stores EXR channels as HALF.
-    EXR channels are R, G, B(, A), or Y for one channel, ZIP-compressed.
+    format: "png8" | "png16" | "exr". PNG clips to [0, 1] and quantises; colorspace: "linear" (data and
+    normal maps) or "srgb" (colour maps; PNG only). EXR stores the floats as given, unclipped, as
+    channels R, G, B(, A), or Y for one channel, float32 (half=True: HALF), ZIP-compressed.
     """
     if format not in FORMATS:
         raise ValueError(f"format must be one of {FORMATS}, not {format!r}")

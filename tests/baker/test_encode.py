@@ -296,10 +296,11 @@ def test_preview_rejects_bad_max_side():
 
 
 @pytest.mark.parametrize("channels,names", [(1, ["Y"]), (3, ["B", "G", "R"]), (4, ["A", "B", "G", "R"])])
-def test_exr_reads_back_with_openexr(tmp_path, channels, names):
+def test_exr_reads_back_with_openexr_as_given(tmp_path, channels, names):
     rng = np.random.default_rng(channels)
-    img = random_image(rng, 11, 13, channels, -0.2, 1.2)
+    img = random_image(rng, 11, 13, channels, -2.0, 3.0)  # raw values (height maps) leave [0, 1]
     img[0, 0, 0] = np.nan
+    img[1, 1, -1] = np.inf
     path = write_image(tmp_path / "m.exr", img, "exr", colorspace="srgb")  # EXR ignores the colorspace
     with OpenEXR.File(str(path), separate_channels=True) as exr:
         header = exr.header()
@@ -307,11 +308,10 @@ def test_exr_reads_back_with_openexr(tmp_path, channels, names):
         assert sorted(chans) == names
         assert header["compression"] == OpenEXR.ZIP_COMPRESSION
         order = ["Y"] if channels == 1 else ["R", "G", "B", "A"][:channels]
-        expected = np.where(np.isnan(img), 0, np.clip(img, 0, 1))
         for i, name in enumerate(order):
             px = chans[name].pixels
             assert px.dtype == np.float32 and px.shape == (11, 13)
-            np.testing.assert_array_equal(px, expected[:, :, i])
+            np.testing.assert_array_equal(px, img[:, :, i])  # NaN compares equal to NaN here
 
 
 def test_exr_normal_map_keeps_the_encoded_values_and_half_is_optional(tmp_path):
