@@ -27,14 +27,14 @@ def figure(name: str, values: dict) -> None:
 
 
 def table() -> list[str]:
-    outcomes = sorted({o for c in COUNTS.values() for o in c})
-    head = ["category", "cases", *outcomes, "failed"]
+    """One row per category: the cases tried, how many failed, and how the others ended."""
     rows = []
     for cat in sorted(set(COUNTS) | set(FAILED)):
         c = COUNTS[cat]
-        rows.append([cat, str(sum(c.values()) + FAILED[cat]), *(str(c.get(o, 0)) for o in outcomes), str(FAILED[cat])])
-    total = [sum(int(r[i]) for r in rows) for i in range(1, len(head))]
-    rows.append(["total", *map(str, total)])
-    widths = [max(len(head[i]), *(len(r[i]) for r in rows)) for i in range(len(head))]
-    fmt = lambda r: "  ".join(x.ljust(w) if i == 0 else x.rjust(w) for i, (x, w) in enumerate(zip(r, widths)))
-    return [fmt(head), fmt(["-" * w for w in widths]), *map(fmt, rows)]
+        ends = ", ".join(f"{o} {n}" for o, n in sorted(c.items(), key=lambda kv: (-kv[1], kv[0])))
+        rows.append((cat, sum(c.values()) + FAILED[cat], FAILED[cat], ends))
+    width = max([len("category")] + [len(r[0]) for r in rows])
+    out = [f"{'category'.ljust(width)}  {'cases':>6}  {'failed':>6}  outcomes", "-" * (width + 26)]
+    out += [f"{cat.ljust(width)}  {n:>6}  {f:>6}  {ends}" for cat, n, f, ends in rows]
+    out.append(f"{'total'.ljust(width)}  {sum(r[1] for r in rows):>6}  {sum(r[2] for r in rows):>6}")
+    return out

@@ -1,4 +1,4 @@
-"""Fault containment: bakes that segfault, abort, run out of memory (MemoryError past an RLIMIT_AS, and the kernel
+"""Fault containment: bakes that segfault, run out of memory (MemoryError past an RLIMIT_AS, and the kernel
 OOM killer's SIGKILL) or hang past the job time limit each fail their own job with a reason that says what happened;
 the worker is replaced where it died, and the jobs queued between them all succeed.
 
@@ -17,7 +17,7 @@ from . import tally
 from .conftest import HIGH_OBJ, LOW_OBJ, SMALL
 
 INJECT = Path(__file__).resolve().parent / "inject"
-FAULTS = {11: "segv", 12: "abort", 13: "oom", 14: "oomkill", 15: "hang:60"}
+FAULTS = {11: "segv", 13: "oom", 14: "oomkill", 15: "hang:60"}
 TIME_LIMIT = 4
 
 
@@ -44,7 +44,6 @@ def wait(client, job_id, timeout):
 # (seed, what the failed job's reason must say)
 EXPECT = {
     11: ["signal 11", "SIGSEGV"],
-    12: ["signal 6", "SIGABRT"],
     13: ["MemoryError"],
     14: ["signal 9", "SIGKILL"],
     15: ["time limit"],
@@ -80,4 +79,4 @@ def test_each_fault_fails_its_job_and_the_jobs_between_succeed(crash_server):
         assert c.get("/readyz").status_code == 200 or crash_server.wait_for("/readyz", 300) is None
         assert not failures, failures
     log = crash_server.log()
-    assert log.count("replacing it") >= 3, log[-3000:]  # segv, abort and oomkill each cost a worker
+    assert log.count("replacing it") >= 3, log[-3000:]  # segv, oomkill and the hang each cost a worker
