@@ -342,7 +342,7 @@ def _pad(image: np.ndarray, covered: np.ndarray, settings: BakeSettings) -> np.n
         return image  # the whole-image fill runs once, after every band
     from .fill import pad
 
-    out, _ = pad(image, covered, settings.padding)
+    out, _ = pad(image, covered, settings.padding, inplace=True)  # the band image is ours alone
     return out
 
 
