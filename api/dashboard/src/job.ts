@@ -20,6 +20,8 @@ export class JobPage {
   private viewer: Viewer | null = null;
   private alive = true;
   private header = h("div", { class: "job-header" });
+  private actionsEl: HTMLElement | null = null;
+  private actionsKey = "";
   private body = h("div", { class: "job-body" });
 
   constructor(private jobId: string) {
@@ -70,27 +72,43 @@ export class JobPage {
     const job = this.job!;
     const took = job.started_at && job.finished_at
       ? (Date.parse(job.finished_at) - Date.parse(job.started_at)) / 1000 : null;
-    clear(this.header,
-      h("div", { class: "title-row" },
-        h("h1", null, "Bake ", h("span", { class: "mono", title: job.id }, shortId(job.id))),
-        statusBadge(job.status), progressBar(job),
-        actions(job, {
-          changed: () => void this.load(),
-          created: (bake) => { location.hash = `#/bakes/${bake.id}`; },
-          removed: () => { location.hash = "#/"; },
-        }, false)),
-      h("p", { class: "meta muted" },
-        `Submitted `, when(job.created_at),
-        job.finished_at ? [" · finished ", when(job.finished_at)] : null,
-        took !== null ? ` · took ${seconds(took)}` : null,
-        job.report?.cache_hit ? " · from the result cache" : null,
-        job.attempts > 1 ? ` · attempt ${job.attempts}` : null,
-        job.expires_at ? [" · files kept until ", h("time", { datetime: job.expires_at },
-          new Date(job.expires_at).toLocaleString())] : null),
+    if (!this.header.querySelector(".slot-status")) {  // built once, then patched: focus on a button survives
+      this.header.replaceChildren(
+        h("div", { class: "title-row" },
+          h("h1", null, "Bake ", h("span", { class: "mono", title: job.id }, shortId(job.id))),
+          h("span", { class: "slot-status" }), h("span", { class: "slot-actions" })),
+        h("p", { class: "meta muted" }), h("div", { class: "slot-error" }));
+    }
+    const slot = (name: string) => this.header.querySelector(`.slot-${name}`)!;
+    clear(slot("status"), statusBadge(job.status), progressBar(job));
+    const acts = this.actionsFor(job);
+    if (slot("actions").firstChild !== acts) clear(slot("actions"), acts);
+    clear(this.header.querySelector(".meta")!,
+      `Submitted `, when(job.created_at),
+      job.finished_at ? [" · finished ", when(job.finished_at)] : null,
+      took !== null ? ` · took ${seconds(took)}` : null,
+      job.report?.cache_hit ? " · from the result cache" : null,
+      job.attempts > 1 ? ` · attempt ${job.attempts}` : null,
+      job.expires_at ? [" · files kept until ", h("time", { datetime: job.expires_at },
+        new Date(job.expires_at).toLocaleString())] : null);
+    clear(slot("error"),
       job.error ? h("div", { class: "form-error", role: "alert" }, h("strong", null, job.error.title), ": ",
         job.error.detail) : null,
-      job.expired ? h("p", { class: "form-error" }, "The outputs of this bake have expired and were removed.") : null,
-    );
+      job.expired ? h("p", { class: "form-error" }, "The outputs of this bake have expired and were removed.") : null);
+  }
+
+  /** Kept across progress updates (rebuilt only when what they offer changes), so focus stays on them. */
+  private actionsFor(job: Bake): HTMLElement {
+    const key = `${job.status}|${job.cancel_requested}`;
+    if (!this.actionsEl || this.actionsKey !== key) {
+      this.actionsKey = key;
+      this.actionsEl = actions(job, {
+        changed: () => void this.load(),
+        created: (bake) => { location.hash = `#/bakes/${bake.id}`; },
+        removed: () => { location.hash = "#/"; },
+      }, false);
+    }
+    return this.actionsEl;
   }
 
   private renderBody(): void {
@@ -146,9 +164,10 @@ export class JobPage {
     const card = h("figure", { class: "map-card", "data-map": o.map, "data-state": "loading" },
       h("button", { type: "button", class: "thumb", "aria-label": `View the ${o.map} map larger`,
         onclick: () => void this.enlarge(job, o) }, img),
-      h("figcaption", null, h("span", { class: "map-name" }, o.map), " ",
-        h("span", { class: "muted small" }, `${o.format.toUpperCase()} · ${sizeText(job.settings.size)}`), " ", scale,
-        h("span", { class: "grow" }), this.download(o, "Download", `Download ${o.filename}`)));
+      h("figcaption", null,
+        h("div", { class: "cap-text" }, h("span", { class: "map-name" }, o.map),
+          h("span", { class: "muted small" }, `${o.format.toUpperCase()} · ${sizeText(job.settings.size)}`), scale),
+        this.download(o, "Download", `Download ${o.filename}`)));
     void (async () => {
       try {
         const res = await fetchPreview(job.id, o.filename, 512);

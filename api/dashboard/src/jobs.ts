@@ -12,6 +12,7 @@ const FILTERS: { value: Status | ""; label: string }[] = [
 ];
 const MAX_STREAMS = 4;  // a browser gives one server 6 connections; leave room for the page's other requests
 const POLL_MS = 4000;
+const HEAD_MS = 10_000;  // new bakes from elsewhere (a build farm, another tab) show up this often
 
 export class JobList {
   readonly element: HTMLElement;
@@ -24,6 +25,7 @@ export class JobList {
   private cursor: string | null = null;
   private streams = new Map<string, AbortController>();
   private poll: number | null = null;
+  private head: number;
   private alive = true;
 
   constructor() {
@@ -47,10 +49,31 @@ export class JobList {
         this.body)),
       this.message, this.more);
     void this.load();
+    this.head = window.setInterval(() => { if (document.visibilityState === "visible") void this.refreshHead(); },
+      HEAD_MS);
+  }
+
+  /** The newest page again, merged in: bakes submitted elsewhere appear, finished ones update. */
+  private async refreshHead(): Promise<void> {
+    const params = new URLSearchParams({ limit: "25" });
+    if (this.filter) params.set("status", this.filter);
+    let page: BakeList;
+    try { page = await getJson<BakeList>(`/v1/bakes?${params}`); } catch { return; }
+    if (!this.alive) return;
+    const known = new Map(this.jobs.map((j) => [j.id, j]));
+    const fresh = page.items.filter((j) => !known.has(j.id));
+    for (const j of page.items) {
+      const old = known.get(j.id);
+      if (old && old.updated_at !== j.updated_at && !this.streams.has(j.id)) known.set(j.id, j);
+    }
+    this.jobs = [...fresh, ...this.jobs.map((j) => known.get(j.id)!)];
+    this.render();
+    this.follow();
   }
 
   destroy(): void {
     this.alive = false;
+    clearInterval(this.head);
     for (const c of this.streams.values()) c.abort();
     this.streams.clear();
     if (this.poll !== null) clearTimeout(this.poll);
