@@ -1,4 +1,5 @@
-"""Mesh input: `load_mesh(path)` reads OBJ, glTF 2.0 (.gltf, .glb), and through trimesh PLY, STL, OFF.
+"""Mesh input: `load_mesh(path)` reads OBJ, glTF 2.0 (.gltf, .glb), USD (.usd, .usda, .usdc, .usdz, through
+usd-core), and through trimesh PLY, STL, OFF.
 
 Each format has its own module, imported only when a file of that format is read: `obj` and `gltf`
 need numpy alone (no trimesh, numba or Pillow), `other` imports trimesh, `images` imports Pillow
@@ -34,6 +35,10 @@ READERS = {
     ".ply": ("baker.io.other", "load_other"),
     ".stl": ("baker.io.other", "load_other"),
     ".off": ("baker.io.other", "load_other"),
+    ".usd": ("baker.io.usd", "load_usd"),
+    ".usda": ("baker.io.usd", "load_usd"),
+    ".usdc": ("baker.io.usd", "load_usd"),
+    ".usdz": ("baker.io.usd", "load_usd"),
 }
 
 __all__ = ["load_mesh", "READERS"]
