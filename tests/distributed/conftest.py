@@ -299,6 +299,7 @@ class Stack:
 
 @pytest.fixture
 def make_stack(tmp_path):
+    """Request it after the services the stack uses, so that its processes stop before those go away."""
     stacks = []
 
     def make(**kw) -> Stack:

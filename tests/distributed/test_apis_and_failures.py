@@ -26,7 +26,7 @@ def wait_running(client, job_id, timeout=300):
 
 @pytest.mark.redis
 @pytest.mark.postgres
-def test_two_apis_one_database(make_stack, pg_url, redis_ns, tmp_path, spot_low, spot_high):
+def test_two_apis_one_database(pg_url, redis_ns, tmp_path, make_stack, spot_low, spot_high):
     stack = make_stack(database_url=pg_url, queue_url=REDIS_URL, namespace=redis_ns, storage=str(tmp_path / "shared"))
     a, b = stack.api("api-a"), stack.api("api-b")
     stack.worker("worker", env={"MESHBAKE_TEST_HOOK": "stall:120"})
@@ -64,14 +64,15 @@ def test_two_apis_one_database(make_stack, pg_url, redis_ns, tmp_path, spot_low,
 
 @pytest.mark.redis
 @pytest.mark.postgres
-def test_redis_restart_loses_no_queued_job(make_stack, pg_url, own_redis, tmp_path, spot_low, spot_high):
+def test_redis_restart_loses_no_queued_job(pg_url, own_redis, tmp_path, make_stack, spot_low, spot_high):
     """Redis (the test's own, without persistence) restarts while one bake runs and two wait: every message is
     lost. The worker reconnects, the reconciler sends the waiting jobs' messages again, and all of them succeed, each
     in one attempt. A bake submitted while Redis is down is accepted too."""
     stack = make_stack(database_url=pg_url, queue_url=own_redis.url, namespace="meshbake",
                        storage=str(tmp_path / "shared"))
     api = stack.api()
-    stack.worker("worker", env={"MESHBAKE_TEST_HOOK": "stall:20"})  # holds the first bake while Redis restarts
+    # Each bake's first attempt pauses 8 s (the test-only hook): the first is surely running while Redis restarts.
+    stack.worker("worker", env={"MESHBAKE_TEST_HOOK": "stall:8"})
     stack.wait_warm(api, 1)
     with api.client() as c:
         ids = [submit(c, spot_low, spot_high, {**SMALL, "seed": i}).json()["id"] for i in range(3)]
@@ -100,7 +101,7 @@ def test_redis_restart_loses_no_queued_job(make_stack, pg_url, own_redis, tmp_pa
 @pytest.mark.redis
 @pytest.mark.postgres
 def test_storage_failures_retry_then_dead_letter_and_input_faults_fail_at_once(
-        make_stack, pg_url, redis_ns, bucket, s3_server, spot_low, spot_high):
+        pg_url, redis_ns, bucket, s3_server, make_stack, spot_low, spot_high):
     stack = make_stack(database_url=pg_url, queue_url=REDIS_URL, namespace=redis_ns, storage=f"s3://{bucket}/farm",
                        s3_endpoint=s3_server)
     api = stack.api()
@@ -140,7 +141,7 @@ def test_storage_failures_retry_then_dead_letter_and_input_faults_fail_at_once(
 @pytest.mark.redis
 @pytest.mark.postgres
 def test_worker_supervisor_replaces_a_bake_deaf_to_cancel_and_a_killed_bake_process(
-        make_stack, pg_url, redis_ns, tmp_path, spot_low, spot_high):
+        pg_url, redis_ns, tmp_path, make_stack, spot_low, spot_high):
     """As in embedded mode: a bake that ignores its cancel has its process replaced after MESHBAKE_CANCEL_GRACE,
     and a bake process killed by SIGKILL is seen by its supervisor at once (no lease to wait out), its job queued
     again with the exit's reason."""

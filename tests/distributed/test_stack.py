@@ -57,7 +57,7 @@ def valid_path(states: list[str]) -> bool:
 @pytest.mark.slow
 @pytest.mark.redis
 @pytest.mark.postgres
-def test_ten_bakes_two_workers_one_killed_mid_bake(make_stack, pg_url, redis_ns, bucket, s3_server, spot_low,
+def test_ten_bakes_two_workers_one_killed_mid_bake(pg_url, redis_ns, bucket, s3_server, make_stack, spot_low,
                                                      spot_high):
     stack = make_stack(database_url=pg_url, queue_url=REDIS_URL, namespace=redis_ns, storage=f"s3://{bucket}/farm",
                        s3_endpoint=s3_server)
