@@ -26,9 +26,13 @@ def config(connection=None):
 def upgrade(engine: Engine, revision: str = "head") -> None:
     """Migrate to `revision`, one process at a time (an advisory lock on PostgreSQL, the write lock on SQLite).
     A database made before migrations existed (tables, no alembic_version) is stamped at the baseline first."""
+    import logging
+
     from alembic import command
 
     from ..db import WRITE
+
+    logging.getLogger("alembic.runtime.plugins").setLevel(logging.WARNING)  # a line per plugin at every start
 
     with engine.execution_options(**WRITE).connect() as conn:
         if conn.dialect.name == "postgresql":
