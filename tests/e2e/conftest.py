@@ -33,7 +33,7 @@ API_KEY = "e2e-key-7f3a"
 # Small enough to keep the tests quick, roomy enough for Spot (high: 5,856 triangles, 330 KB).
 LIMITS = {
     "MESHBAKE_MAX_UPLOAD_BYTES": str(3_000_000),
-    "MESHBAKE_MAX_TRIANGLES": "8000",
+    "MESHBAKE_MAX_TRIANGLES": "30000",  # the bumpy sphere's high mesh has 20,480
     "MESHBAKE_MAX_MAP_SIZE": "2048",
 }
 # Every job's first attempt pauses this long at its first progress report (service/workers/worker.py), so the
@@ -126,6 +126,17 @@ def pytest_runtest_makereport(item, call):
     outcome = yield
     report = outcome.get_result()
     setattr(item, f"rep_{report.when}", report)
+
+
+@pytest.fixture(scope="session")
+def bumpy_sphere(tmp_path_factory) -> Path:
+    """The shared tools' closed-form pair: a UV sphere (low) and a bumpy icosphere (high), whose normal map has
+    strong detail along both tangent axes, so a wrong green channel shows."""
+    import sys
+    out = tmp_path_factory.mktemp("sphere")
+    tool = ROOT.parent / "shared" / "tools" / "make_sphere_pair.py"
+    subprocess.run([sys.executable, str(tool), str(out), "5"], check=True, capture_output=True)
+    return out
 
 
 def artifact(name: str) -> Path:

@@ -7,6 +7,7 @@ Screenshots land in tests/artifacts/e2e/ for a person to look at.
 from __future__ import annotations
 
 import json
+import time
 import zipfile
 
 import httpx
@@ -15,7 +16,7 @@ import pytest
 from baker.settings import ALL_MAPS
 
 from . import pixels
-from .conftest import API_KEY, SPOT, artifact
+from .conftest import API_KEY, LAPTOP, SPOT, artifact
 
 pytestmark = [pytest.mark.chromium, pytest.mark.slow]
 
@@ -317,6 +318,56 @@ def test_exr_maps_preview_in_the_browser(dash_server, page):
     page.wait_for_selector(".viewer[data-state=ready]", timeout=60_000)
     page.screenshot(path=str(artifact("exr-job.png")), full_page=True)
     page.errors.check()
+
+
+def test_without_low_baked_glb_the_view_shades_the_uploaded_mesh_like_the_glb(dash_server, browser, bumpy_sphere):
+    """The fallback (the uploaded low OBJ with normal.png, green flipped back for Y− maps, screen-space tangents)
+    against the real thing (low_baked.glb with the bake's tangents), on a map with detail along both axes. A wrong
+    green channel makes them differ about as much as turning the normal map off does."""
+    files = {"low": ("sphere_low.obj", (bumpy_sphere / "sphere_low.obj").read_bytes()),
+             "high": ("sphere_high.obj", (bumpy_sphere / "sphere_high.obj").read_bytes())}
+    settings = {"size": 256, "front": 0.08, "back": 0.08, "preset": "unreal"}  # green down: DirectX
+    job = httpx.post(dash_server.url + "/v1/bakes", files=files, data={"settings": json.dumps(settings)}).json()
+    deadline = time.monotonic() + BAKE_TIMEOUT / 1000
+    while (job := httpx.get(f"{dash_server.url}/v1/bakes/{job['id']}").json())["status"] != "succeeded":
+        assert job["status"] in ("queued", "running") and time.monotonic() < deadline, job
+        time.sleep(0.25)
+    assert any(o["filename"] == "low_baked.glb" for o in job["outputs"])
+
+    def render(block_glb: bool):
+        context = browser.new_context(viewport=LAPTOP, device_scale_factor=1)
+        tab = context.new_page()
+        if block_glb:  # as a baker without low_baked.glb would answer
+            tab.route("**/outputs/low_baked.glb", lambda r: r.fulfill(
+                status=404, content_type="application/problem+json",
+                body=json.dumps({"type": "about:blank", "title": "Not found", "status": 404, "detail": "none"})))
+        tab.goto(f"{dash_server.url}/#/bakes/{job['id']}")
+        tab.wait_for_selector(".viewer[data-state=ready]", timeout=60_000)
+        source = tab.get_attribute(".viewer", "data-source")
+        note = tab.locator(".viewer-note").inner_text()
+        tab.wait_for_timeout(800)
+        canvas = tab.locator("canvas.viewport")
+        pad = tab.locator("canvas.light-pad").bounding_box()
+        box = canvas.bounding_box()
+        on = pixels.load(canvas.screenshot(path=str(artifact(f"sphere-{source}.png"))))
+        tab.uncheck("input[data-toggle=normal]")
+        tab.wait_for_timeout(500)
+        off = pixels.load(canvas.screenshot())
+        context.close()
+        widgets = [(int(pad["x"] - box["x"]) - 6, int(pad["y"] - box["y"]) - 6, int(pad["width"]) + 12,
+                    int(pad["height"]) + 28)]
+        return source, note, on, off, widgets
+
+    source_g, _, glb, glb_off, widgets = render(False)
+    source_f, note, fallback, fallback_off, _ = render(True)
+    assert (source_g, source_f) == ("glb", "input")
+    assert "screen-space" in note and "could not be loaded" in note  # the page says which it shows
+    mesh = pixels.mesh_mask(glb, fallback, exclude=widgets)
+    assert pixels.mean_diff(glb_off, fallback_off, mesh) < 0.5  # the same mesh, camera and light
+    effect = pixels.mean_diff(glb, glb_off, mesh)
+    gap = pixels.mean_diff(glb, fallback, mesh)
+    assert effect > 5, effect
+    assert gap < 0.4 * effect, f"the fallback differs from low_baked.glb by {gap:.2f}; the normal map by {effect:.2f}"
 
 
 # ------------------------------------------------------------------------------------------------ cancel, retry, delete

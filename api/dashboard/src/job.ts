@@ -160,14 +160,13 @@ export class JobPage {
 
   private preview(job: Bake, o: Output): HTMLElement {
     const img = h("img", { alt: `${o.map} map preview`, width: 256, height: 256, decoding: "async" });
-    const scale = h("span", { class: "muted small" });
+    const scale = h("span", { class: "muted small meta" });
     const card = h("figure", { class: "map-card", "data-map": o.map, "data-state": "loading" },
       h("button", { type: "button", class: "thumb", "aria-label": `View the ${o.map} map larger`,
         onclick: () => void this.enlarge(job, o) }, img),
-      h("figcaption", null,
-        h("div", { class: "cap-text" }, h("span", { class: "map-name" }, o.map),
-          h("span", { class: "muted small" }, `${o.format.toUpperCase()} · ${sizeText(job.settings.size)}`), scale),
-        this.download(o, "Download", `Download ${o.filename}`)));
+      h("figcaption", null, h("span", { class: "map-name" }, o.map),
+        this.download(o, "Download", `Download ${o.filename}`),
+        h("span", { class: "muted small meta" }, `${o.format.toUpperCase()} · ${sizeText(job.settings.size)}`), scale));
     void (async () => {
       try {
         const res = await fetchPreview(job.id, o.filename, 512);
