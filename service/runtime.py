@@ -43,6 +43,9 @@ class Service:
             from .queue.broker import DramatiqQueue
             from .queue.reconciler import Reconciler
 
+            if config.database_url is None:
+                log.warning("distributed mode without MESHBAKE_DATABASE_URL: the job store is SQLite in %s, which "
+                            "only workers that share that file can see", self.data)
             self.queue = DramatiqQueue(config)
             self.reconciler = Reconciler(self.store, self.queue, config)
             self.pool = RemoteWorkers(self.queue)

@@ -177,6 +177,9 @@ def main(config, *, processes: int = 1) -> int:
         return 2
     data = Path(config.data).resolve()
     data.mkdir(parents=True, exist_ok=True)
+    if config.database_url is None:
+        log.warning("MESHBAKE_DATABASE_URL is not set: this worker uses SQLite in %s, which only processes that "
+                    "share that file see; jobs submitted to a server with another job store never reach it", data)
     store = JobStore(make_engine(config.resolved_database_url), retention_seconds=config.retention_seconds)
     store.create_schema()
     queue = DramatiqQueue(config)
