@@ -1,5 +1,5 @@
 """Mesh input: `load_mesh(path)` reads OBJ, glTF 2.0 (.gltf, .glb), USD (.usd, .usda, .usdc, .usdz, through
-usd-core), and through trimesh PLY, STL, OFF.
+usd-core), FBX (through ufbx), and through trimesh PLY, STL, OFF.
 
 Each format has its own module, imported only when a file of that format is read: `obj` and `gltf`
 need numpy alone (no trimesh, numba or Pillow), `other` imports trimesh, `images` imports Pillow
@@ -39,6 +39,7 @@ READERS = {
     ".usda": ("baker.io.usd", "load_usd"),
     ".usdc": ("baker.io.usd", "load_usd"),
     ".usdz": ("baker.io.usd", "load_usd"),
+    ".fbx": ("baker.io.fbx", "load_fbx"),
 }
 
 __all__ = ["load_mesh", "READERS"]

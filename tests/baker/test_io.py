@@ -700,7 +700,7 @@ def check_error(path, *words, **kw):
 
 def test_missing_unknown_and_directory(tmp_path):
     check_error(tmp_path / "nope.obj", "not found")
-    check_error(write(tmp_path / "a.fbx", "x"), "unknown mesh format", ".fbx")
+    check_error(write(tmp_path / "a.blend", "x"), "unknown mesh format", ".blend")
     check_error(write(tmp_path / "noext", "x"), "unknown mesh format")
     (tmp_path / "dir.obj").mkdir()
     check_error(tmp_path / "dir.obj", "not a regular file")
