@@ -552,9 +552,9 @@ def _node_passes(nodes, node, ox, oy, oz, sx, sy, sz, gx, gy, gz, tmax, tmax2, n
                  fel, alive):
     """Whether some live ray of the fan may hit a triangle of the node; False only when none can.
 
-    Culls, for the whole fan at once: the box wholly below the tangent plane of s or g, or beyond tmax; and e,
-    a bound on the sine of the elevation over s of every point of the node seen from the origin, below that of
-    every live ray. Only the rays no higher than e are then tested against the node's volume.
+    Culls, for the whole fan at once, cheapest first: the box beyond tmax; the box wholly below the tangent plane
+    of s or g; e, a bound on the sine of the elevation over s of every point of the node seen from the origin,
+    below that of every live ray. Only the rays no higher than e are then tested against the node's volume.
     """
     rx0 = np.float64(nodes[node, 0]) - ox
     ry0 = np.float64(nodes[node, 1]) - oy
@@ -562,41 +562,44 @@ def _node_passes(nodes, node, ox, oy, oz, sx, sy, sz, gx, gy, gz, tmax, tmax2, n
     rx1 = np.float64(nodes[node, 3]) - ox
     ry1 = np.float64(nodes[node, 4]) - oy
     rz1 = np.float64(nodes[node, 5]) - oz
-    # Greatest height over the tangent planes: the box's support in s and g ...
-    hs = (sx * rx1 if sx > 0.0 else sx * rx0) + (sy * ry1 if sy > 0.0 else sy * ry0) + \
-        (sz * rz1 if sz > 0.0 else sz * rz0)
-    hg = (gx * rx1 if gx > 0.0 else gx * rx0) + (gy * ry1 if gy > 0.0 else gy * ry0) + \
-        (gz * rz1 if gz > 0.0 else gz * rz0)
     qx = rx0 if rx0 > 0.0 else (-rx1 if rx1 < 0.0 else 0.0)
     qy = ry0 if ry0 > 0.0 else (-ry1 if ry1 < 0.0 else 0.0)
     qz = rz0 if rz0 > 0.0 else (-rz1 if rz1 < 0.0 else 0.0)
     d2 = qx * qx + qy * qy + qz * qz  # squared distance from the origin to the box
     if not (d2 <= tmax2):
         return False
+    # The greatest height over the tangent plane of s: the box's support ...
+    hs = (sx * rx1 if sx > 0.0 else sx * rx0) + (sy * ry1 if sy > 0.0 else sy * ry0) + \
+        (sz * rz1 if sz > 0.0 else sz * rz0)
+    if not (hs >= 0.0):
+        return False
+    low = pm[n - 1]  # the lowest live ray's elevation
+    inv_d = 1.0 / math.sqrt(d2) if d2 > 0.0 else math.inf
+    e = hs * inv_d if hs > 0.0 else 0.0  # height over distance: the elevation's sine is below it
+    if not (e * (1.0 + 1e-9) + 1e-12 >= low):
+        return False
+    hg = (gx * rx1 if gx > 0.0 else gx * rx0) + (gy * ry1 if gy > 0.0 else gy * ry0) + \
+        (gz * rz1 if gz > 0.0 else gz * rz0)
+    if not (hg >= 0.0):
+        return False
     cnx = np.float64(nodes[node, 6])
     cny = np.float64(nodes[node, 7])
     cnz = np.float64(nodes[node, 8])
     base = np.float64(nodes[node, 9]) - (cnx * ox + cny * oy + cnz * oz)
-    e = 2.0
     if base < math.inf:
-        # ... or tighter: for x in the node, n·(x − o) = N·(x − o) + (n − N)·(x − o) <= base + |n − N|·|x − o|.
+        # ... or tighter: for x in the node, s·(x − o) = N·(x − o) + (s − N)·(x − o) <= base + |s − N|·|x − o|,
+        # with |x − o| in [sqrt(d2), reach]; divided by |x − o|, the elevation's sine is below ds + base / |x − o|.
         reach = math.sqrt(max(rx0 * rx0, rx1 * rx1) + max(ry0 * ry0, ry1 * ry1) + max(rz0 * rz0, rz1 * rz1))
         ds = math.sqrt((sx - cnx) ** 2 + (sy - cny) ** 2 + (sz - cnz) ** 2)
-        dg = math.sqrt((gx - cnx) ** 2 + (gy - cny) ** 2 + (gz - cnz) ** 2)
-        hs = min(hs, base + ds * reach)
-        hg = min(hg, base + dg * reach)
-        # Divided by |x − o|, which lies in [sqrt(d2), reach]: the elevation's sine is below ds + base / |x − o|.
+        if not (base + ds * reach >= 0.0):
+            return False
         if base <= 0.0:
-            e = ds + base / reach if reach > 0.0 else ds
+            e = min(e, ds + base / reach if reach > 0.0 else ds)
         elif d2 > 0.0:
-            e = ds + base / math.sqrt(d2)
-    if not (hs >= 0.0 and hg >= 0.0):
-        return False
-    if d2 > 0.0:
-        e = min(e, hs / math.sqrt(d2))
+            e = min(e, ds + base * inv_d)
     if e < 1.0:
         e = e * (1.0 + 1e-9) + 1e-12
-        if not (pm[n - 1] <= e):
+        if not (low <= e):
             return False
         if not _box_test(rx0, ry0, rz0, rx1, ry1, rz1, cnx, cny, cnz, base, fdx, fdy, fdz, fix, fiy, fiz, fel,
                          alive, e, tmax, _first_low(pm, n, e), n):

@@ -8,7 +8,8 @@ filtering and the accumulation's averaging both happen in linear light.
 
 What each map is (glTF's metallic-roughness model; OBJ's MTL fills the same `Material` fields):
 - basecolor: base_color factor × baseColorTexture (or map_Kd) × vertex colour, RGB, linear.
-- opacity: alpha of the same product (the factor's alpha is min(base_color[3], opacity)).
+- opacity: `Material.opacity` (the loaders' alpha: MTL d / Tr, glTF baseColorFactor alpha unless OPAQUE) × the
+  base colour texture's alpha × the vertex colour's alpha.
 - roughness, metallic: the factor × the metallic-roughness texture's G (roughness) or B (metallic) channel.
 - emissive: emissive factor × emissive texture (glTF: the factor scales the texture; a texture under a zero factor
   is black, as the spec says).
@@ -171,8 +172,8 @@ def sample_materials(textures, factors, material_ids, corner_uvs, corner_colors,
 
 def _factors(name: str, material) -> tuple[float, float, float, float]:
     if name in ("basecolor", "opacity"):
-        r, g, b, a = material.base_color
-        return (r, g, b, min(a, material.opacity))
+        r, g, b, _ = material.base_color
+        return (r, g, b, material.opacity)
     if name in ("roughness", "metallic"):
         return (1.0, material.roughness, material.metallic, 1.0)
     r, g, b = material.emissive

@@ -85,8 +85,9 @@ def covered_of(result):
 # --------------------------------------------------------------------------------------------------------------
 
 
-def test_basecolor_of_spot_onto_itself_reproduces_its_texture(meshes):
-    spot_high = load_mesh(meshes / "spot" / "spot_high.obj", require_uvs=True)
+@pytest.mark.parametrize("name", ["spot_high.obj", "spot_high.glb"])
+def test_basecolor_of_spot_onto_itself_reproduces_its_texture(meshes, name):
+    spot_high = load_mesh(meshes / "spot" / name, require_uvs=True)  # MTL map_Kd, or glTF baseColorTexture
     texture = np.asarray(Image.open(meshes / "spot" / "spot_texture.png").convert("RGB"), np.float64)
     h, w = texture.shape[:2]
     result = bake(spot_high, spot_high, BakeSettings(size=(w, h), maps=("normal", "basecolor"), space="object",
