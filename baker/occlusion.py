@@ -7,7 +7,7 @@ n_s at the hit: ray k takes u1 = (k + ξ_k) / n (stratified, so elevation falls 
 sample's identity is its fragment: (texel, low triangle, the centroid barycentrics' bits), which does not depend
 on how the pipeline splits the fragment list into bands and chunks. Directions that point below the hit
 triangle's own plane (n_s and the face normal n_g differ on a faceted mesh) are mirrored in that plane, so no ray
-starts into the surface it leaves: a convex shape gets exactly 1. Rays start a hair (1e-5 of the high mesh's
+starts into the surface it leaves: a convex shape gets exactly 1. Rays start a hair (1e-6 of the high mesh's
 diagonal) off the surface along ±n_g.
 
 AO and bent normals (one kernel). The occlusion rays of one sample share their origin, so they are traced
@@ -41,7 +41,7 @@ from numba import njit, prange
 from .raycast import cast_first, grid_tuple
 
 LEAF_SIZE = 4
-OFFSET = 1e-5  # the hair: fraction of the high mesh's bounding-box diagonal
+OFFSET = 1e-6  # the hair, as a fraction of the high mesh's diagonal; float32 barycentrics err by ~1e-7 of a triangle
 BLOCK = 64  # samples per parallel task (scratch arrays are allocated per task)
 STACK = 256
 _SALT_AO = 0x9E3779B97F4A7C15

@@ -306,7 +306,7 @@ def test_ao_of_a_lone_convex_shape_is_one(sphere5, sphere3):
         assert ao.min() == 1.0
 
 
-WALL = 50.0
+WALL = 500.0
 
 
 @pytest.fixture(scope="module")
@@ -334,10 +334,10 @@ def test_ao_beside_a_tall_wall_is_one_half(floor_and_wall):
                       for j in range(size)])
     # Cosine weighting: the wall covers exactly the half of the hemisphere facing it, whose cosine-weighted
     # measure is 1/2 by symmetry; the finite wall lets through only a sliver near the zenith.
-    assert abs(exact - 0.5).max() < 0.01
-    assert abs(ao - 0.5).max() < 0.03 + 0.01
+    assert abs(exact - 0.5).max() < 0.002
+    assert abs(ao - 0.5).max() < 0.03
     assert abs(ao.mean() - exact.mean()) < 0.005
-    assert np.percentile(abs(ao - exact), 99) < 0.03
+    assert abs(ao - exact).max() < 0.03
     # Bent normal: the mean cosine-weighted direction over the open half, (4/(3π), 0, 2/3), normalised.
     bent = result.images["bentnormal"] * 2 - 1
     expected = np.array([4 / (3 * math.pi), 0, 2 / 3])
