@@ -451,7 +451,11 @@ class _Reader:
             return None
         if kind == "data":
             return Texture(data=value, name=name)
-        if not value.is_file():
+        try:
+            found = value.is_file()
+        except OSError:  # a name too long to look up, say
+            found = False
+        if not found:
             self.warn(f"images[{i}]: {uri!r} not found; ignored", "textures_missing")
             return None
         return Texture(path=value, name=str(value))

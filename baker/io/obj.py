@@ -413,6 +413,14 @@ def _resolve(raw, before, total: int, label, lines, idx, counts, what, present=N
     return out
 
 
+def _is_file(path: Path) -> bool:
+    """Path.is_file() that answers False where the name cannot be looked up (too long, not permitted)."""
+    try:
+        return path.is_file()
+    except OSError:
+        return False
+
+
 def _inside(folder: Path, rel: str) -> Path | None:
     rel = rel.strip().strip('"').replace("\\", "/")
     if not rel or "\x00" in rel:
@@ -503,7 +511,7 @@ def parse_mtl(path: Path, folder: Path, stats: dict) -> dict[str, Material]:
                 stats["paths_refused"] = stats.get("paths_refused", 0) + 1
                 warnings_.append(f"{path.name} line {lineno}: texture path {name!r} leaves the OBJ's folder; not read")
                 continue
-            if not target.is_file():
+            if not _is_file(target):
                 stats["textures_missing"] = stats.get("textures_missing", 0) + 1
                 warnings_.append(f"{path.name} line {lineno}: texture {name!r} not found")
                 continue
@@ -666,12 +674,12 @@ def load_obj(path: Path, label: str, *, require_uvs: bool = False) -> Mesh:
     library: dict[str, Material] = {}
     for lib in mtllibs:
         target = _inside(folder, lib)
-        if target is None or not target.is_file():
+        if target is None or not _is_file(target):
             # Blender writes one name that may contain spaces; older writers list several
             found = False
             for part in lib.split():
                 t = _inside(folder, part)
-                if t is not None and t.is_file():
+                if t is not None and _is_file(t):
                     library.update(parse_mtl(t, folder, stats))
                     found = True
             if not found:

@@ -19,6 +19,14 @@ _SCHEME = re.compile(r"^[A-Za-z][A-Za-z0-9+.\-]*:")
 _DRIVE = re.compile(r"^[A-Za-z]:")
 
 
+def _is_file(path: Path) -> bool:
+    """Path.is_file() that answers False where the name cannot be looked up (too long, not permitted)."""
+    try:
+        return path.is_file()
+    except OSError:
+        return False
+
+
 def escape(folder: Path, ref: str) -> str | None:
     """Why a file reference (a glTF URI, an MTL name) is not read, or None when it names a path inside folder.
     Decided from the text alone, so nothing outside the folder is ever looked at."""
@@ -34,8 +42,11 @@ def escape(folder: Path, ref: str) -> str | None:
     if ".." in rel.split("/"):
         return "it leaves the upload's folder ('..')"
     root = folder.resolve()
-    if not (root / rel).resolve().is_relative_to(root):
-        return "it resolves outside the upload's folder"
+    try:
+        if not (root / rel).resolve().is_relative_to(root):
+            return "it resolves outside the upload's folder"
+    except OSError:
+        return "it cannot be looked up (a name too long?)"
     return None
 
 
@@ -85,7 +96,7 @@ def inspect_obj(role: str, path: Path) -> MeshInfo:
         why = escape(path.parent, lib)
         if why is not None:
             info.warnings.append(f"{role}: material library {lib[:80]!r} is not read: {why}")
-        elif not (path.parent / lib).is_file():
+        elif not _is_file(path.parent / lib):
             info.warnings.append(f"{role}: material library {lib!r} was not uploaded; its materials are ignored")
     return info
 
@@ -166,7 +177,7 @@ def _inspect_gltf(role: str, path: Path, doc: dict, fmt: str, has_bin: bool) -> 
             why = escape(path.parent, uri)
             if why is not None:
                 raise MeshError(f"{role}: {path.name}'s buffer {i} uri {uri[:80]!r} is refused: {why}", field=role)
-            if not (path.parent / unquote(uri)).is_file():
+            if not _is_file(path.parent / unquote(uri)):
                 raise MeshError(f"{role}: {path.name} refers to {uri!r}, which was not uploaded; send a .zip of the "
                                 "glTF with its files, or a .glb", field=role)
     for image in doc.get("images") or []:
@@ -175,7 +186,7 @@ def _inspect_gltf(role: str, path: Path, doc: dict, fmt: str, has_bin: bool) -> 
             why = escape(path.parent, uri)
             if why is not None:
                 info.warnings.append(f"{role}: texture {uri[:80]!r} is not read: {why}")
-            elif not (path.parent / unquote(uri)).is_file():
+            elif not _is_file(path.parent / unquote(uri)):
                 info.warnings.append(f"{role}: texture {uri!r} was not uploaded; it is ignored")
     return info
 
