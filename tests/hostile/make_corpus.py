@@ -137,6 +137,8 @@ def obj_cases(c: Corpus):
           b"".join(b"v %d %d 0\nvt 0 0\n" % (i % 317, i // 317) for i in range(3_000)) +
           b"f " + b" ".join(b"%d/%d" % (i, i) for i in range(1, 3_001)) + b"\n", ANY, ANY)
     c.add("obj", "obj-mtllib-escape", "obj", b"mtllib ../../../../etc/passwd\nmtllib /etc/shadow\n" + HIGH_OBJ, ANY, ANY)
+    c.add("obj", "obj-mtllib-name-too-long", "obj", b"mtllib " + b"m" * 300 + b".mtl\n" + HIGH_OBJ, ANY, ANY,
+          note="found by test_fuzz: ENAMETOOLONG from is_file() was a 500 and a traceback")
 
 
 def geometry_cases(c: Corpus):
@@ -286,6 +288,12 @@ def uri_cases(c: Corpus):
         c.add("uri-escape", f"image-uri-escape-{k}", "zip",
               zip_bytes({"scene/t.gltf": json.dumps(doc).encode(), "scene/t.bin": bin_}), ANY, ANY,
               settings={"maps": ["normal", "basecolor"]}, note=uri)
+    c.add("uri-escape", "buffer-uri-too-long", "gltf", gltf_text(g, uri="b" * 300 + ".bin"),
+          expect("refuse", "too long"), expect("refuse"))
+    doc = g._doc("t.bin")
+    doc["images"] = [{"uri": "i" * 300 + ".png"}]
+    c.add("uri-escape", "image-uri-too-long", "zip",
+          zip_bytes({"scene/t.gltf": json.dumps(doc).encode(), "scene/t.bin": bin_}), ANY, ANY)
     c.add("uri-escape", "obj-texture-escape", "zip",
           zip_bytes({"m/m.obj": b"mtllib m.mtl\nusemtl a\n" + HIGH_OBJ,
                      "m/m.mtl": b"newmtl a\nmap_Kd /etc/passwd\nmap_Ke ../../../etc/shadow\n"}), ANY, ANY,
