@@ -302,6 +302,14 @@ def test_submit_spot_watch_it_succeed_and_judge_it_on_the_model(dash_server, pag
                            int(legend["height"]) + 4)]
     both = pixels.mesh_mask(shot("high-beside"), exclude=labelled)
     assert pixels.aspect(both) > 1.5 * pixels.aspect(alone), (pixels.aspect(both), pixels.aspect(alone))
+
+    # "Use these settings for a new bake": the form comes back with this bake's settings.
+    page.click("text=Use these settings for a new bake")
+    page.wait_for_selector("form.bake-form")
+    assert page.locator("[data-field=size] select").input_value() == "256"
+    assert page.locator("[data-field=front] input").input_value() == "0.06"
+    ticked = page.eval_on_selector_all("[data-field=maps] input:checked", "xs => xs.map((x) => x.value)")
+    assert sorted(ticked) == ["miss", "normal"]
     page.errors.check()
 
 

@@ -7,6 +7,7 @@ import {
 import { announce, clear, h } from "./dom";
 import { count, number, percent, progressBar, seconds, shortId, sizeText, statusBadge, when } from "./format";
 import { actions } from "./jobs";
+import { STORE } from "./submit";
 import type { Viewer } from "./viewer";
 
 const MAP_ORDER = ["normal", "basecolor", "roughness", "metallic", "opacity", "emissive", "id", "height", "ao",
@@ -323,6 +324,10 @@ export class JobPage {
       h("p", { class: "muted" }, "Every setting of this bake, resolved: send it as the ", h("code", null, "settings"),
         " field of ", h("code", null, "POST /v1/bakes"), " (or to ", h("code", null, "meshbake bake"),
         ") to get the same maps."),
+      h("div", { class: "row" }, h("button", { type: "button", class: "quiet small", onclick: () => {
+        localStorage.setItem(STORE, JSON.stringify(job.settings));
+        location.hash = "#/";
+      } }, "Use these settings for a new bake")),
       codeBlock("settings-json", json, "Copy JSON"),
       h("h3", null, "As a request"),
       codeBlock("settings-curl", curl, "Copy command"));

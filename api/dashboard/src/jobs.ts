@@ -182,7 +182,8 @@ export class JobList {
 
   private statusCell(job: Bake): HTMLElement {
     return h("td", null, statusBadge(job.status), progressBar(job),
-      job.status === "failed" && job.error ? h("div", { class: "row-error" }, job.error.detail) : null);
+      job.status === "failed" && job.error ? h("div", { class: "row-error", title: job.error.detail }, job.error.detail)
+        : null);
   }
 
   private row(job: Bake): HTMLElement {
@@ -192,8 +193,8 @@ export class JobList {
     return h("tr", { "data-job": job.id, "data-status": job.status },
       this.statusCell(job),
       h("td", null, h("a", { href: `#/bakes/${job.id}`, class: "job-link", title: job.id }, shortId(job.id))),
-      h("td", { class: "meshes" }, h("div", null, h("span", { class: "visually-hidden" }, "low: "), low),
-        h("div", { class: "muted" }, "from ", h("span", { class: "visually-hidden" }, "high: "), high)),
+      h("td", { class: "meshes" }, h("div", { title: low }, h("span", { class: "visually-hidden" }, "low: "), low),
+        h("div", { class: "muted", title: high }, "from ", h("span", { class: "visually-hidden" }, "high: "), high)),
       h("td", null, sizeText(job.settings.size), h("div", { class: "muted" }, maps)),
       h("td", null, when(job.created_at)),
       h("td", { class: "row-actions" }, actions(job, {

@@ -1,7 +1,7 @@
 // The "New bake" form: drop zones for the meshes, the settings from the server's schema, and the API's problem
 // messages shown next to the field they are about.
 import { ApiError, type Bake, type Problem, upload } from "./api";
-import { announce, h, id } from "./dom";
+import { announce, clear, h, id } from "./dom";
 import { bytes, fromDrop, fromInput, pack, type Picked } from "./files";
 import {
   describeDefault, type FieldSchema, LABELS, MAIN_FIELDS, MAP_GROUPS, PRESET_GREEN, SIZES,
@@ -12,7 +12,8 @@ const ROLES = [
   { role: "high", title: "High-poly mesh", required: true, help: "The detail the rays find." },
   { role: "cage", title: "Cage", required: false, help: "Limits the rays instead of the distances." },
 ] as const;
-const STORE = "meshbake.lastSettings";
+/** The settings the form starts from: the last ones submitted, or a bake's ("Use these settings"). */
+export const STORE = "meshbake.lastSettings";
 
 interface Control {
   field: FieldSchema;
@@ -239,29 +240,25 @@ export class SubmitForm {
     return out;
   }
 
+  /** "Reset settings": the defaults, and forget the last ones. */
   private reset(): void {
+    this.defaults();
+    localStorage.removeItem(STORE);
+  }
+
+  private defaults(): void {
     for (const c of this.controls.values()) c.write(c.field.default ?? null);
     this.controls.get("green")?.write("up");
-    localStorage.removeItem(STORE);
     this.clearErrors();
   }
 
   private restore(): void {
-    this.reset();
+    this.defaults();
     let saved: Record<string, unknown> = {};
     try { saved = JSON.parse(localStorage.getItem(STORE) ?? "{}"); } catch { /* ignore */ }
     for (const [name, value] of Object.entries(saved)) this.controls.get(name)?.write(value);
     if (saved.preset) this.controls.get("green")?.write(PRESET_GREEN[saved.preset as string]);
     if (saved.green) this.controls.get("green")?.write(saved.green);
-  }
-
-  /** Fill the form with a job's settings (from the job page's "Edit and bake again"). */
-  apply(settings: Record<string, unknown>): void {
-    this.reset();
-    for (const [name, value] of Object.entries(settings)) if (name !== "green") this.controls.get(name)?.write(value);
-    const preset = settings.preset as string | null;
-    const green = (settings.green as string | null) ?? PRESET_GREEN[preset || "blender"];
-    this.controls.get("green")?.write(green);
   }
 
   // ------------------------------------------------------------------ errors
@@ -337,8 +334,11 @@ export class SubmitForm {
       });
       localStorage.setItem(STORE, JSON.stringify(settings));
       announce(`Bake ${bake.id} submitted`);
-      this.progress.replaceChildren(h("span", { class: "ok" }, "Submitted. "),
-        h("a", { href: `#/bakes/${bake.id}` }, "Open the bake"));
+      const warnings = Object.values(bake.inputs).flatMap((i) => i.warnings);
+      clear(this.progress, h("span", { class: "ok" }, "Submitted. "),
+        h("a", { href: `#/bakes/${bake.id}` }, "Open the bake"),
+        warnings.length ? h("ul", { class: "submitted-warnings", "aria-label": "Warnings about the files" },
+          warnings.map((w) => h("li", null, w))) : null);
       this.onSubmitted(bake);
     } catch (err) {
       this.progress.hidden = true;
