@@ -119,10 +119,11 @@ def estimate_memory(low: Mesh, high: Mesh, settings: BakeSettings) -> int:
 
 def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = None,
          progress: Progress | None = None, cancel: CancelCheck | None = None,
-         memory_limit: int | None = None) -> BakeResult:
+         memory_limit: int | None = None, grid=None) -> BakeResult:
     """Bake the maps of `settings` from high onto low's UV layout.
 
     With memory_limit (bytes), a bake whose estimated peak would pass it is refused before it starts.
+    grid: the high mesh's voxel grid when the caller built it already (UDIM tiles share one; baker.udim).
     """
     from .accumulate import accumulate, new_buffer, resolve_channels, resolve_normals
     from .fragment import fragment
@@ -155,7 +156,8 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
     sub = int(round(math.sqrt(settings.samples)))
     report_progress("voxelize", 0.0)
     with prof.stage("VoxelizeMesh", high.triangle_count):
-        grid = voxelize(high.positions, high.triangles, settings.grid)
+        if grid is None:
+            grid = voxelize(high.positions, high.triangles, settings.grid)
     check_cancel()
     tangents, signs = _frame(low, settings, prof)
     low_corners = np.ascontiguousarray(low.corner_positions(), np.float64)
@@ -431,6 +433,11 @@ def bake_files(low: str | Path, high: str | Path, outdir: str | Path, settings: 
     high_mesh = load_mesh(high, role="high")
     cage_mesh = load_mesh(cage, role="cage") if cage is not None else None
     load_s = time.perf_counter() - t0
+    if settings.tiles is not None:  # UDIM: one image per tile, written as each tile finishes
+        from .udim import bake_files_tiles
+
+        return bake_files_tiles(low_mesh, high_mesh, cage_mesh, outdir, settings, load_s, t0, progress=progress,
+                                cancel=cancel, memory_limit=memory_limit)
     result = bake(low_mesh, high_mesh, settings, cage=cage_mesh, progress=progress, cancel=cancel,
                   memory_limit=memory_limit)
     result.report["memory_estimate_bytes"] = estimate_memory(low_mesh, high_mesh, settings)

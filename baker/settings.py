@@ -95,6 +95,11 @@ class BakeSettings(BaseModel):
     ao_rays: int = Field(64, ge=1, le=4096, description="Hemisphere rays per sample for ao and bentnormal.")
     ao_distance: float | None = Field(None, gt=0, description="Maximum AO ray length. Default: unlimited.")
     seed: int = Field(0, ge=0, le=2**31 - 1, description="Random seed for AO, so results are deterministic.")
+    tiles: Literal["auto"] | tuple[int, ...] | None = Field(
+        None,
+        description="UDIM tiles: 'auto' bakes every tile the low mesh's UVs use, or list the tiles (1001,1002,1011); "
+        "each map is written per tile as <map>.<tile>.png. Default: one image over UV 0 to 1.",
+    )
     height_range: float | None = Field(
         None, gt=0, description="Height maps 0..1 over [-range, +range]. Default: max(front, back)."
     )
@@ -110,6 +115,27 @@ class BakeSettings(BaseModel):
     @field_serializer("size")
     def _size_out(self, size):
         return list(size)
+
+    @field_validator("tiles", mode="before")
+    @classmethod
+    def _tiles(cls, value):
+        if value is None or value == "auto":
+            return value
+        if isinstance(value, str):
+            parts = [p for p in value.replace(" ", "").split(",") if p]
+            if not parts or not all(p.isascii() and p.isdigit() for p in parts):
+                raise ValueError("tiles must be 'auto' or UDIM tile numbers such as 1001,1002")
+            value = [int(p) for p in parts]
+        if isinstance(value, int) and not isinstance(value, bool):
+            value = [value]
+        if not isinstance(value, (list, tuple)) or not value or not all(
+                isinstance(v, int) and not isinstance(v, bool) for v in value):
+            raise ValueError("tiles must be 'auto' or a list of UDIM tile numbers such as [1001, 1002]")
+        bad = [v for v in value if not 1001 <= v <= 1100]
+        if bad:
+            raise ValueError(f"UDIM tile {bad[0]} is out of range: tiles run from 1001 to 1100 "
+                             "(10 across, 10 up)")
+        return tuple(sorted(set(value)))
 
     @field_validator("maps", mode="before")
     @classmethod
