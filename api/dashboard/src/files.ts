@@ -1,6 +1,6 @@
 // Files chosen for one side of a bake: one mesh file or .zip goes as it is; several files (an OBJ with its MTL
 // and textures, or a dropped folder) are zipped here, since the API takes one file per side.
-import { zipSync, type Zippable } from "fflate";
+import { zip, type AsyncZippable } from "fflate";
 
 export interface Picked { file: File; path: string }
 
@@ -15,14 +15,16 @@ export function extension(name: string): string {
 export async function pack(picked: Picked[]): Promise<{ blob: Blob; filename: string } | null> {
   if (picked.length === 0) return null;
   if (picked.length === 1) return { blob: picked[0].file, filename: picked[0].file.name };
-  const entries: Zippable = {};
+  const entries: AsyncZippable = {};
   for (const p of picked) {
     const data = new Uint8Array(await p.file.arrayBuffer());
     entries[p.path] = [data, { level: STORED.test(p.path) ? 0 : 6 }];
   }
   const mesh = picked.find((p) => MESH_EXTENSIONS.includes(extension(p.path)));
   const stem = (mesh ?? picked[0]).file.name.replace(/\.[^.]*$/, "") || "mesh";
-  const zipped = zipSync(entries);
+  // Off the main thread (fflate's workers), so a large OBJ does not freeze the page while it is packed.
+  const zipped = await new Promise<Uint8Array>((resolve, reject) =>
+    zip(entries, (err, data) => (err ? reject(err) : resolve(data))));
   return { blob: new Blob([zipped as BlobPart], { type: "application/zip" }), filename: `${stem}.zip` };
 }
 
