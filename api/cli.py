@@ -125,6 +125,14 @@ def daemon(args) -> int:
     return 0
 
 
+CLIENT_COMMANDS = {
+    "submit": "bake on a meshbake server: upload, follow the progress, download the maps (or --manifest FILE)",
+    "status": "show a bake on a meshbake server (or list the newest)",
+    "cancel": "cancel a bake on a meshbake server",
+    "fetch": "download a bake's outputs from a meshbake server",
+}
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["bake"]:
@@ -159,6 +167,14 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         bake.add_argument("-h", "--help", action="help", help="show this help message and exit")
         baker_cli.add_arguments(bake)
+    # The build farm's commands (api/client/cli.py): httpx and the client load only when one of them runs.
+    client_cli = None
+    for name, text in CLIENT_COMMANDS.items():
+        client_parser = sub.add_parser(name, help=text, add_help=False)
+        if argv[:1] == [name]:
+            from api.client import cli as client_cli
+
+            client_cli.add_arguments(name, client_parser)
     args = parser.parse_args(argv)
     if args.command == "serve":
         return serve(args)
@@ -170,6 +186,8 @@ def main(argv: list[str] | None = None) -> int:
         return daemon(args)
     if args.command == "bake":
         return int(baker_cli.run(args) or 0)
+    if args.command in CLIENT_COMMANDS:
+        return client_cli.run(args)
     parser.error(f"unknown command {args.command!r}")
     return 2
 
