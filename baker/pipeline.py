@@ -158,6 +158,12 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
     with prof.stage("VoxelizeMesh", high.triangle_count):
         if grid is None:
             grid = voxelize(high.positions, high.triangles, settings.grid)
+        plan = group_grids = None
+        if settings.match == "name":  # bake groups: one grid per group as well (baker.groups)
+            from .groups import build_grids, plan_groups
+
+            plan = plan_groups(low, high, settings)
+            group_grids = build_grids(plan, high, settings.grid)
     check_cancel()
     tangents, signs = _frame(low, settings, prof)
     low_corners = np.ascontiguousarray(low.corner_positions(), np.float64)
@@ -206,9 +212,16 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
                 check_cancel()
                 part = _slice(frags, start, start + CHUNK)
                 with prof.stage("RayCastVoxelGrid", len(part)):
-                    hit_tri, hit_bary, hit_dist, hit_kind = cast_samples(
-                        grid, settings.rays, part, low_corners, low_normals, cage_corners, front, back,
-                        settings.ignore_backfaces, high_corners)
+                    if plan is None:
+                        hit_tri, hit_bary, hit_dist, hit_kind = cast_samples(
+                            grid, settings.rays, part, low_corners, low_normals, cage_corners, front, back,
+                            settings.ignore_backfaces, high_corners)
+                    else:
+                        from .groups import cast_grouped
+
+                        hit_tri, hit_bary, hit_dist, hit_kind = cast_grouped(
+                            plan, group_grids, settings.rays, part, low_corners, low_normals, cage_corners, front,
+                            back, settings.ignore_backfaces, high_corners)
                 own = (part.texel >= r0 * width) & (part.texel < r1 * width)  # halo rows count in their own band
                 tally.add(own, hit_kind[own], hit_dist[own])
                 with prof.stage("ShadeNormals", len(part)):
@@ -282,6 +295,8 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
         "stages": prof.as_list(),
         "total_s": round(prof.measured(), 6),
     }
+    if plan is not None:
+        report["groups"] = plan.report
     if settings.space == "tangent":
         return BakeResult(images, report, low, tangents, signs)
     return BakeResult(images, report)

@@ -95,6 +95,16 @@ class BakeSettings(BaseModel):
     ao_rays: int = Field(64, ge=1, le=4096, description="Hemisphere rays per sample for ao and bentnormal.")
     ao_distance: float | None = Field(None, gt=0, description="Maximum AO ray length. Default: unlimited.")
     seed: int = Field(0, ge=0, le=2**31 - 1, description="Random seed for AO, so results are deterministic.")
+    match: Literal["off", "name"] = Field(
+        "off",
+        description="Bake groups: 'name' bakes each <name>_low part only against the <name>_high parts (match by "
+        "mesh name, for exploded bakes without exploding); 'off' bakes every low part against the whole high mesh.",
+    )
+    unmatched_high: Literal["all", "refuse"] = Field(
+        "all",
+        description="With match by name: a high part named after no low part bakes onto every low part ('all'), "
+        "or the bake is refused ('refuse').",
+    )
     tiles: Literal["auto"] | tuple[int, ...] | None = Field(
         None,
         description="UDIM tiles: 'auto' bakes every tile the low mesh's UVs use, or list the tiles (1001,1002,1011); "

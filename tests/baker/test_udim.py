@@ -71,8 +71,8 @@ def test_three_tiles_each_equal_the_single_tile_bake_of_its_charts(spot, monkeyp
     for t in OFFSETS:
         image = results[t].images["normal"]
         ref = single_tile_reference(low, high, tile, t, plain)
-        covered = np.linalg.norm(ref * 2 - 1, axis=-1) > 0.5
-        assert covered.sum() > 1000, (t, covered.sum())
+        covered = (ref != 0).any(axis=-1)  # the background is encoded (0, 0, 0)
+        assert 500 < covered.sum() < 0.7 * covered.size, (t, covered.sum())
         diff = np.abs(image - ref).max()
         print(f"tile {t}: {int(covered.sum())} covered texels, largest difference {diff:.2e}")
         assert diff < 1e-6, (t, diff)
