@@ -444,7 +444,7 @@ def bake_files(low: str | Path, high: str | Path, outdir: str | Path, settings: 
     t0 = time.perf_counter()
     if progress:
         progress("load", 0.0)
-    low_mesh = load_mesh(low, require_uvs=True, role="low")
+    low_mesh = load_mesh(low, require_uvs=True, role="low", uv_set=settings.uv_set)
     high_mesh = load_mesh(high, role="high")
     cage_mesh = load_mesh(cage, role="cage") if cage is not None else None
     load_s = time.perf_counter() - t0

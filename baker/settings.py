@@ -105,6 +105,11 @@ class BakeSettings(BaseModel):
         description="With match by name: a high part named after no low part bakes onto every low part ('all'), "
         "or the bake is refused ('refuse').",
     )
+    uv_set: int | str | None = Field(
+        None,
+        description="The low mesh's UV set, by name or number (0 = the first), for FBX and USD files with several. "
+        "Default: the first (in USD, primvars:st).",
+    )
     tiles: Literal["auto"] | tuple[int, ...] | None = Field(
         None,
         description="UDIM tiles: 'auto' bakes every tile the low mesh's UVs use, or list the tiles (1001,1002,1011); "
@@ -125,6 +130,17 @@ class BakeSettings(BaseModel):
     @field_serializer("size")
     def _size_out(self, size):
         return list(size)
+
+    @field_validator("uv_set")
+    @classmethod
+    def _uv_set(cls, value):
+        if isinstance(value, bool):
+            raise ValueError("uv_set must be a UV set's name or number")
+        if isinstance(value, int) and value < 0:
+            raise ValueError("uv_set must be 0 or more (0 = the first UV set), or a name")
+        if isinstance(value, str) and not (0 < len(value) <= 200):
+            raise ValueError("uv_set must be a name of 1 to 200 characters, or a number")
+        return value
 
     @field_validator("tiles", mode="before")
     @classmethod

@@ -54,11 +54,17 @@ def _label(path, role: str) -> str:
     return f"{name} {path}" if name else f"{path}"
 
 
-def load_mesh(path: str | os.PathLike, *, require_uvs: bool = False, role: str = "mesh"):
+# readers that can pick one of several UV sets (uv_set=)
+UV_SETS = {"baker.io.usd", "baker.io.fbx"}
+
+
+def load_mesh(path: str | os.PathLike, *, require_uvs: bool = False, role: str = "mesh",
+              uv_set: str | int | None = None):
     """Read a mesh file into a `baker.mesh.Mesh`, dispatching on the file's extension.
 
     require_uvs: refuse a mesh without UV coordinates (the low-poly mesh of a bake needs them).
     role: what the file is for ("low", "high", "cage" or any words), named in error messages.
+    uv_set: which UV set becomes corner_uvs, by name or number (0 = the first), in FBX and USD files.
     """
     p = Path(path)
     label = _label(path, role)
@@ -76,4 +82,11 @@ def load_mesh(path: str | os.PathLike, *, require_uvs: bool = False, role: str =
         raise MeshError(f"{label}: cannot access file: {exc.strerror or exc}") from None
     module, func = READERS[ext]
     reader = getattr(importlib.import_module(module), func)
+    if uv_set is not None and str(uv_set) != "0":
+        if module not in UV_SETS:
+            raise MeshError(f"{label}: choosing the UV set {uv_set!r} needs an FBX or USD file; meshbake reads one "
+                            f"UV set from {ext} files", field="uv_set")
+        return reader(p, label, require_uvs=require_uvs, uv_set=uv_set)
+    if uv_set is not None and module in UV_SETS:
+        return reader(p, label, require_uvs=require_uvs, uv_set=uv_set)
     return reader(p, label, require_uvs=require_uvs)

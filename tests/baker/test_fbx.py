@@ -287,3 +287,19 @@ def test_a_mirroring_node_keeps_the_faces_outward(tmp_path):
     p = mesh.positions[mesh.triangles]
     n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
     assert (n[:, 2] > 0).all() and np.allclose(mesh.corner_normals, [0, 0, 1], atol=1e-6)
+
+
+def test_uv_set_through_load_mesh_and_the_cli(tmp_path, meshes):
+    path = hand_fbx(tmp_path, name="board_low.fbx")
+    assert np.allclose(load_mesh(path, uv_set="lightmap").corner_uvs[2], 0.75)
+    assert np.allclose(load_mesh(path, uv_set=0).corner_uvs, load_mesh(path).corner_uvs)
+    with pytest.raises(MeshError, match="choosing the UV set 1 needs an FBX or USD file"):
+        load_mesh(meshes / "spot" / "spot_low.obj", uv_set=1)
+    high = tmp_path / "high.obj"
+    high.write_text("v 9 -1 -1\nv 11 -1 -1\nv 11 3 -1\nv 9 3 -1\nf 1 2 3 4\n")  # a plane under the board
+    cmd = [sys.executable, "-c", "import sys; from api.cli import main; sys.exit(main())", "bake", str(path),
+           str(high), "-o", str(tmp_path / "o"), "--size", "16", "--front", "5", "--back", "5", "--quiet"]
+    ok = subprocess.run([*cmd, "--uv-set", "lightmap"], capture_output=True, text=True, timeout=300)
+    assert ok.returncode == 0, ok.stderr
+    bad = subprocess.run([*cmd, "--uv-set", "uv9"], capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "no UV set 'uv9'" in bad.stderr, bad.stderr
