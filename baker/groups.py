@@ -4,7 +4,9 @@ With settings.match = "name", the low mesh's parts (mesh_names) are `<name>_low`
 (suffixes in any letter case); each low part's rays see only the high parts of its own name, so parts of an
 asset that touch or intersect do not bake into each other. A high part whose name matches no low part bakes
 against every low part (settings.unmatched_high = "all") or the bake is refused ("refuse"). A low part whose
-name does not end in _low, or that has no high part of its name, is refused: it would bake nothing.
+name does not end in _low, or that has no high part of its name, is refused: it would bake nothing. A cage
+(`<name>_cage` parts, or cage_offset) needs no matching of its own: the pipeline requires the cage to have the low
+mesh's triangles in the low mesh's order, so each cage triangle is in its low triangle's group.
 
 One voxel grid is built per group over its high triangles (and the unmatched ones); each chunk of fragments is
 cast group by group against its grid, and hit triangles are mapped back to the whole high mesh, so shading and
