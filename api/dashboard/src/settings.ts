@@ -11,6 +11,8 @@ export interface FieldSchema {
   type: "integer" | "number" | "string" | "boolean" | "array" | "size";
   enum?: (string | number)[];
   nullable: boolean;
+  /** The types of the non-null alternatives; more than one (a name or a number; 'auto' or a list) means free text. */
+  kinds: string[];
   minimum?: number;
   maximum?: number;
   exclusiveMinimum?: number;
@@ -42,6 +44,8 @@ export const LABELS: Record<string, { label: string; choices?: Record<string, st
   ao_distance: { label: "AO max distance", auto: "unlimited" },
   seed: { label: "Random seed" },
   height_range: { label: "Height range", auto: "auto: max(front, back)" },
+  uv_set: { label: "UV set" },
+  tiles: { label: "UDIM tiles" },
 };
 
 /** The fields the form shows first; every other field of the schema goes under "More settings". */
@@ -83,16 +87,19 @@ export const PRESET_GREEN: Record<string, "up" | "down"> = { blender: "up", gltf
 function fieldOf(name: string, prop: any): FieldSchema {
   let nullable = false;
   let body = prop;
+  let kinds: string[] = [prop.type ?? "string"];
   if (Array.isArray(prop.anyOf)) {
-    const kinds = prop.anyOf.filter((p: any) => p.type !== "null");
-    nullable = kinds.length < prop.anyOf.length;
-    body = { ...prop, ...kinds[0] };
+    const alternatives = prop.anyOf.filter((p: any) => p.type !== "null");
+    nullable = alternatives.length < prop.anyOf.length;
+    kinds = alternatives.map((p: any) => p.type ?? "string");
+    body = { ...prop, ...alternatives[0] };
+    if (alternatives.length > 1) body = { ...prop, type: "string" };  // no single control: typed as text
   }
   let type: FieldSchema["type"] = body.type ?? "string";
   if (type === "array" && Array.isArray(body.prefixItems)) type = "size";
   return {
     name, description: prop.description ?? "", default: "default" in prop ? prop.default : (nullable ? null : undefined),
-    type, enum: body.enum, nullable, minimum: body.minimum, maximum: body.maximum,
+    type, enum: body.enum, nullable, kinds, minimum: body.minimum, maximum: body.maximum,
     exclusiveMinimum: body.exclusiveMinimum,
   };
 }

@@ -210,11 +210,21 @@ export class SubmitForm {
         write: (v) => { input.value = v === null || v === undefined ? "" : String(v); },
       };
     } else {
-      const input = h("input", { type: "text", id: cid, "aria-describedby": described,
+      // Free text, for a string or for a field that takes several kinds (a UV set's name or number; tiles as
+      // 'auto' or 1001,1002): digits go as a number where a number is allowed, the rest as typed.
+      const input = h("input", { type: "text", id: cid, "aria-describedby": described, placeholder: "auto",
         oninput: () => this.showError(field.name, null) });
       body = h("div", null, label(cid), input, help, error);
-      control = { focus: () => input.focus(), read: () => input.value || null,
-        write: (v) => { input.value = v === null || v === undefined ? "" : String(v); } };
+      const numeric = field.kinds.includes("integer") || field.kinds.includes("number");
+      control = {
+        focus: () => input.focus(),
+        read: () => {
+          const text = input.value.trim();
+          if (!text) return field.nullable ? null : field.default ?? "";
+          return numeric && /^\d+$/.test(text) ? Number(text) : text;
+        },
+        write: (v) => { input.value = v === null || v === undefined ? "" : Array.isArray(v) ? v.join(",") : String(v); },
+      };
     }
     const element = h("div", { class: "field", "data-field": field.name }, body);
     this.controls.set(field.name, { field, element, error, ...control });
