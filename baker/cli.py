@@ -45,8 +45,8 @@ def add_settings_arguments(group) -> None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The `bake` subcommand's arguments: the two meshes, the output folder and every BakeSettings field."""
-    parser.add_argument("low", help="low-poly mesh with UVs (OBJ, glTF, GLB): the bake target")
-    parser.add_argument("high", help="high-poly mesh (OBJ, glTF, GLB): the detail to bake")
+    parser.add_argument("low", help="low-poly mesh with UVs (OBJ, glTF, GLB, FBX, USD): the bake target")
+    parser.add_argument("high", help="high-poly mesh (OBJ, glTF, GLB, FBX, USD): the detail to bake")
     parser.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="folder for the maps and report")
     parser.add_argument("--cage", metavar="CAGE", help="cage mesh: the low-poly mesh with pushed-out vertices")
     add_settings_arguments(parser.add_argument_group("bake settings"))
