@@ -21,7 +21,7 @@ from .store import IdempotencyConflict, JobRunning
 
 MEDIA_TYPES = {".png": "image/png", ".exr": "image/x-exr", ".json": "application/json",
                ".glb": "model/gltf-binary"}
-_OUTPUT_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}\.(png|exr|json|glb)$")
+_OUTPUT_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}(\.1[0-9]{3})?\.(png|exr|json|glb)$")  # UDIM: normal.1001.png
 
 
 def new_job_id() -> str:

@@ -219,6 +219,8 @@ def run_job(spec: WorkerSpec, store, storage, zip_limits, job, shutdown, hook, p
             log.error("job %s: bake crashed:\n%s", job.id, traceback.format_exc())
             found = problem(500, "Bake crashed", f"the bake stopped on an internal error: {type(exc).__name__}: {exc}",
                             slug="bake-crashed")
+        # A client sees its own file names, never the server's work folders.
+        found["detail"] = str(found.get("detail", "")).replace(f"{workdir}{os.sep}", "").replace(str(workdir), "")
         store.fail(job.id, spec.worker_id, found)
         log.info("job %s: failed: %s", job.id, found["detail"])
         return
