@@ -114,60 +114,41 @@ def _frame(nx, ny, nz):
     return 1.0 + sign * nx * nx * a, sign * b, -sign * nx, b, sign + ny * ny * a, -ny
 
 
+@njit(cache=True, inline="always")
+def _fan_rotation(key, n):
+    """cos and sin of the sample's azimuth rotation ψ."""
+    psi = 2.0 * math.pi * _uniform(key, n)
+    return math.cos(psi), math.sin(psi)
+
+
+@njit(cache=True, inline="always")
+def _ray(key, k, inv_n, ct, st, cp, sp, tx, ty, tz, bx, by, bz, sx, sy, sz, gx, gy, gz):
+    """Ray k of a sample's fan: u1 = (k + ξ_k) / n, azimuth 2π·vdc(k) + ψ (ct, st: cos and sin of 2π·vdc(k);
+    cp, sp: of ψ), the cosine-weighted direction (√u1 cos φ, √u1 sin φ, √(1 − u1)) in the frame (t, b, s),
+    mirrored in the plane of g if it points below it. Scalars only (see _ambient_occlusion)."""
+    u1 = (k + _uniform(key, k)) * inv_n
+    r = math.sqrt(u1)
+    v = 1.0 - u1
+    z = math.sqrt(v if v > 0.0 else 0.0)
+    lx = r * (ct * cp - st * sp)
+    ly = r * (st * cp + ct * sp)
+    x = lx * tx + ly * bx + z * sx
+    y = lx * ty + ly * by + z * sy
+    w = lx * tz + ly * bz + z * sz
+    below = x * gx + y * gy + w * gz
+    m = -2.0 * below if below < 0.0 else 0.0
+    return x + m * gx, y + m * gy, w + m * gz
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _fan(key, n, cos_t, sin_t, sx, sy, sz, gx, gy, gz, dx, dy, dz):
-    """The n cosine-weighted directions of one sample around s, mirrored into the upper side of g.
-
-    Ray k: u1 = (k + ξ_k) / n, azimuth 2π·vdc(k) + ψ (cos_t, sin_t hold cos and sin of 2π·vdc(k)); the local
-    direction (√u1 cos φ, √u1 sin φ, √(1 − u1)) in the frame of s. Branch-free, so that it vectorises.
-    """
+    """The n directions of one sample's fan around s (see _ray), into dx, dy, dz."""
     tx, ty, tz, bx, by, bz = _frame(sx, sy, sz)
-    psi = 2.0 * math.pi * _uniform(key, n)
-    cp = math.cos(psi)
-    sp = math.sin(psi)
+    cp, sp = _fan_rotation(key, n)
     inv_n = 1.0 / n
     for k in range(n):
-        u1 = (k + _uniform(key, k)) * inv_n
-        r = math.sqrt(u1)
-        v = 1.0 - u1
-        z = math.sqrt(v if v > 0.0 else 0.0)
-        ca = cos_t[k] * cp - sin_t[k] * sp
-        sa = sin_t[k] * cp + cos_t[k] * sp
-        lx = r * ca
-        ly = r * sa
-        x = lx * tx + ly * bx + z * sx
-        y = lx * ty + ly * by + z * sy
-        w = lx * tz + ly * bz + z * sz
-        below = x * gx + y * gy + w * gz
-        m = -2.0 * below if below < 0.0 else 0.0
-        dx[k] = x + m * gx
-        dy[k] = y + m * gy
-        dz[k] = w + m * gz
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _fan_setup(dx, dy, dz, sx, sy, sz, n, el, pm, fdx, fdy, fdz, fix, fiy, fiz, fel, alive):
-    """Per ray: elevation el = d·s, the running minimum pm of el, alive = 1, and for the float32 box tests the
-    direction, its inverse (a component under 1e-30 taken as ±1e-30, so no 0·inf) and el."""
-    for k in range(n):
-        e = dx[k] * sx + dy[k] * sy + dz[k] * sz
-        el[k] = e
-        fel[k] = np.float32(e)
-        x = np.float32(dx[k])
-        y = np.float32(dy[k])
-        z = np.float32(dz[k])
-        fdx[k] = x
-        fdy[k] = y
-        fdz[k] = z
-        tiny = np.float32(1e-30)
-        fix[k] = np.float32(1.0) / (x if abs(x) >= tiny else (tiny if x >= 0 else -tiny))
-        fiy[k] = np.float32(1.0) / (y if abs(y) >= tiny else (tiny if y >= 0 else -tiny))
-        fiz[k] = np.float32(1.0) / (z if abs(z) >= tiny else (tiny if z >= 0 else -tiny))
-        alive[k] = 1
-    low = math.inf
-    for k in range(n):
-        low = min(low, el[k])
-        pm[k] = low
+        dx[k], dy[k], dz[k] = _ray(key, k, inv_n, cos_t[k], sin_t[k], cp, sp, tx, ty, tz, bx, by, bz, sx, sy, sz,
+                                   gx, gy, gz)
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -462,175 +443,76 @@ def build_bvh(corners: np.ndarray) -> BVH:
 # --------------------------------------------------------------------------------------------------------------
 
 
-@njit(cache=True, inline="always")
-def _first_low(pm, n, e):
-    """Smallest k with pm[k] <= e (pm non-increasing, pm[n - 1] <= e)."""
-    lo = 0
-    hi = n - 1
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if pm[mid] <= e:
-            hi = mid
-        else:
-            lo = mid + 1
-    return lo
+# Numba increments and decrements the reference count of every array handed to a function, inlined or not, and
+# those atomic operations cost more than a node test: so the helpers below take scalars only, and the loops over
+# the fan's arrays are written out in _ambient_occlusion itself.
 
 
 @njit(cache=True, inline="always")
-def _any_ray_hits_box(rx0, ry0, rz0, rx1, ry1, rz1, cnx, cny, cnz, base, fdx, fdy, fdz, fix, fiy, fiz, fel, alive,
-                      e, tmax, k0, n):
-    """Whether a ray k in [k0, n) that is alive and no higher than e enters the node's volume within [0, tmax]:
-    the box (given relative to the origin) cut by the half-space N·(x − o) <= base.
+def _node_bound(lx, ly, lz, hx, hy, hz, cnx, cny, cnz, h, ox, oy, oz, sx, sy, sz, gx, gy, gz, tmax2, low):
+    """What to do with a node, for the whole fan at once. Returns (mode, e, base) and the box relative to the
+    origin: mode 0, no live ray can hit its triangles; 1, descend without a ray test; 2, test the rays no higher
+    than e against its volume (all of them when e >= 1).
 
-    float32 throughout and branch-free in blocks of 16, so that it compiles to 8-wide vector code; the caller
-    passes the box, base, e and tmax grown by far more than float32 rounding, so the test stays conservative.
+    Culls, cheapest first: the box beyond tmax; the box wholly below the tangent plane of s or g; e, a bound on
+    the sine of the elevation over s of every point of the node seen from the origin, below `low`, the lowest
+    live ray's. base = h − N·o: the node's triangles lie in N·(x − o) <= base.
     """
-    zero = np.float32(0.0)
-    for a in range(k0, n, 16):
-        found = False
-        for k in range(a, min(a + 16, n)):
-            ta = rx0 * fix[k]
-            tb = rx1 * fix[k]
-            near = ta if ta < tb else tb
-            far = tb if ta < tb else ta
-            ta = ry0 * fiy[k]
-            tb = ry1 * fiy[k]
-            lo = ta if ta < tb else tb
-            hi = tb if ta < tb else ta
-            near = lo if lo > near else near
-            far = hi if hi < far else far
-            ta = rz0 * fiz[k]
-            tb = rz1 * fiz[k]
-            lo = ta if ta < tb else tb
-            hi = tb if ta < tb else ta
-            near = lo if lo > near else near
-            far = hi if hi < far else far
-            nd = fdx[k] * cnx + fdy[k] * cny + fdz[k] * cnz
-            tp = base / nd
-            far = tp if (nd > zero) & (tp < far) else far
-            near = tp if (nd < zero) & (tp > near) else near
-            found |= (near <= far) & (far >= zero) & (near <= tmax) & (alive[k] != 0) & (fel[k] <= e) & \
-                ((nd != zero) | (base >= zero))
-        if found:
-            return True
-    return False
-
-
-@njit(cache=True, inline="always")
-def _box_test(rx0, ry0, rz0, rx1, ry1, rz1, cnx, cny, cnz, base, fdx, fdy, fdz, fix, fiy, fiz, fel, alive, e, tmax,
-              k0, n):
-    """_any_ray_hits_box with float64 inputs rounded outward: the box grown by 1e-5 of its reach from the
-    origin, base by 1e-5 of (|base| + reach), e and tmax by 1e-6, all far beyond float32's 6e-8 rounding."""
-    reach = max(abs(rx0), abs(rx1), abs(ry0), abs(ry1), abs(rz0), abs(rz1))
-    pad = 1e-5 * reach + 1e-30
-    grow = 1e-5 * (abs(base) + reach) if abs(base) < math.inf else 0.0
-    return _any_ray_hits_box(np.float32(rx0 - pad), np.float32(ry0 - pad), np.float32(rz0 - pad),
-                             np.float32(rx1 + pad), np.float32(ry1 + pad), np.float32(rz1 + pad),
-                             np.float32(cnx), np.float32(cny), np.float32(cnz), np.float32(base + grow),
-                             fdx, fdy, fdz, fix, fiy, fiz, fel, alive,
-                             np.float32(e * (1.0 + 1e-6) + 1e-6), np.float32(tmax * (1.0 + 1e-6)), k0, n)
-
-
-@njit(cache=True, inline="always")
-def _occlude_by_triangle(e0x, e0y, e0z, e1x, e1y, e1z, e2x, e2y, e2z, vol, dx, dy, dz, el, alive, e, tmax, k0, n):
-    """Clear alive[k] for the rays in [k0, n) no higher than e that pass through the triangle's cone (edge
-    normals e0, e1, e2 oriented inward, volume vol > 0) within tmax. Returns how many were cleared."""
-    cleared = 0
-    for k in range(k0, n):
-        w0 = dx[k] * e0x + dy[k] * e0y + dz[k] * e0z
-        w1 = dx[k] * e1x + dy[k] * e1y + dz[k] * e1z
-        w2 = dx[k] * e2x + dy[k] * e2y + dz[k] * e2z
-        hit = (w0 >= 0.0) & (w1 >= 0.0) & (w2 >= 0.0) & (vol <= tmax * (w0 + w1 + w2)) & (el[k] <= e) & \
-            (alive[k] != 0)
-        cleared += hit
-        alive[k] = alive[k] & ~np.uint8(hit)
-    return cleared
-
-
-@njit(cache=True, nogil=True, inline="always", error_model="numpy")
-def _node_passes(nodes, node, ox, oy, oz, sx, sy, sz, gx, gy, gz, tmax, tmax2, n, pm, fdx, fdy, fdz, fix, fiy, fiz,
-                 fel, alive):
-    """Whether some live ray of the fan may hit a triangle of the node; False only when none can.
-
-    Culls, for the whole fan at once, cheapest first: the box beyond tmax; the box wholly below the tangent plane
-    of s or g; e, a bound on the sine of the elevation over s of every point of the node seen from the origin,
-    below that of every live ray. Only the rays no higher than e are then tested against the node's volume.
-    """
-    rx0 = np.float64(nodes[node, 0]) - ox
-    ry0 = np.float64(nodes[node, 1]) - oy
-    rz0 = np.float64(nodes[node, 2]) - oz
-    rx1 = np.float64(nodes[node, 3]) - ox
-    ry1 = np.float64(nodes[node, 4]) - oy
-    rz1 = np.float64(nodes[node, 5]) - oz
+    rx0 = lx - ox
+    ry0 = ly - oy
+    rz0 = lz - oz
+    rx1 = hx - ox
+    ry1 = hy - oy
+    rz1 = hz - oz
+    base = h - (cnx * ox + cny * oy + cnz * oz)
     qx = rx0 if rx0 > 0.0 else (-rx1 if rx1 < 0.0 else 0.0)
     qy = ry0 if ry0 > 0.0 else (-ry1 if ry1 < 0.0 else 0.0)
     qz = rz0 if rz0 > 0.0 else (-rz1 if rz1 < 0.0 else 0.0)
     d2 = qx * qx + qy * qy + qz * qz  # squared distance from the origin to the box
-    if not (d2 <= tmax2):
-        return False
-    # The greatest height over the tangent plane of s: the box's support ...
-    hs = (sx * rx1 if sx > 0.0 else sx * rx0) + (sy * ry1 if sy > 0.0 else sy * ry0) + \
-        (sz * rz1 if sz > 0.0 else sz * rz0)
-    if not (hs >= 0.0):
-        return False
-    low = pm[n - 1]  # the lowest live ray's elevation
-    inv_d = 1.0 / math.sqrt(d2) if d2 > 0.0 else math.inf
-    e = hs * inv_d if hs > 0.0 else 0.0  # height over distance: the elevation's sine is below it
-    if not (e * (1.0 + 1e-9) + 1e-12 >= low):
-        return False
-    hg = (gx * rx1 if gx > 0.0 else gx * rx0) + (gy * ry1 if gy > 0.0 else gy * ry0) + \
-        (gz * rz1 if gz > 0.0 else gz * rz0)
-    if not (hg >= 0.0):
-        return False
-    cnx = np.float64(nodes[node, 6])
-    cny = np.float64(nodes[node, 7])
-    cnz = np.float64(nodes[node, 8])
-    base = np.float64(nodes[node, 9]) - (cnx * ox + cny * oy + cnz * oz)
-    if base < math.inf:
-        # ... or tighter: for x in the node, s·(x − o) = N·(x − o) + (s − N)·(x − o) <= base + |s − N|·|x − o|,
-        # with |x − o| in [sqrt(d2), reach]; divided by |x − o|, the elevation's sine is below ds + base / |x − o|.
-        reach = math.sqrt(max(rx0 * rx0, rx1 * rx1) + max(ry0 * ry0, ry1 * ry1) + max(rz0 * rz0, rz1 * rz1))
-        ds = math.sqrt((sx - cnx) ** 2 + (sy - cny) ** 2 + (sz - cnz) ** 2)
-        if not (base + ds * reach >= 0.0):
-            return False
-        if base <= 0.0:
-            e = min(e, ds + base / reach if reach > 0.0 else ds)
-        elif d2 > 0.0:
-            e = min(e, ds + base * inv_d)
-    if e < 1.0:
-        e = e * (1.0 + 1e-9) + 1e-12
-        if not (low <= e):
-            return False
-        if not _box_test(rx0, ry0, rz0, rx1, ry1, rz1, cnx, cny, cnz, base, fdx, fdy, fdz, fix, fiy, fiz, fel,
-                         alive, e, tmax, _first_low(pm, n, e), n):
-            return False
-    elif d2 > 0.0 or base < 0.0:
-        if not _box_test(rx0, ry0, rz0, rx1, ry1, rz1, cnx, cny, cnz, base, fdx, fdy, fdz, fix, fiy, fiz, fel,
-                         alive, 2.0, tmax, 0, n):
-            return False
-    return True
+    e = 2.0
+    mode = 0
+    if d2 <= tmax2:
+        # The greatest height over the tangent plane of s: the box's support, or tighter (below) ...
+        hs = (sx * rx1 if sx > 0.0 else sx * rx0) + (sy * ry1 if sy > 0.0 else sy * ry0) + \
+            (sz * rz1 if sz > 0.0 else sz * rz0)
+        inv_d = 1.0 / math.sqrt(d2) if d2 > 0.0 else math.inf
+        e = hs * inv_d if hs > 0.0 else 0.0  # height over distance: the elevation's sine is below it
+        hg = (gx * rx1 if gx > 0.0 else gx * rx0) + (gy * ry1 if gy > 0.0 else gy * ry0) + \
+            (gz * rz1 if gz > 0.0 else gz * rz0)
+        if hs >= 0.0 and hg >= 0.0 and e * (1.0 + 1e-9) + 1e-12 >= low:
+            mode = 1
+            if base < math.inf:
+                # ... for x in the node, s·(x − o) = N·(x − o) + (s − N)·(x − o) <= base + |s − N|·|x − o|, with
+                # |x − o| in [sqrt(d2), reach]; over |x − o|, the elevation's sine is below ds + base / |x − o|.
+                reach = math.sqrt(max(rx0 * rx0, rx1 * rx1) + max(ry0 * ry0, ry1 * ry1) + max(rz0 * rz0, rz1 * rz1))
+                ds = math.sqrt((sx - cnx) ** 2 + (sy - cny) ** 2 + (sz - cnz) ** 2)
+                if not (base + ds * reach >= 0.0):
+                    mode = 0
+                elif base <= 0.0:
+                    e = min(e, ds + base / reach if reach > 0.0 else ds)
+                elif d2 > 0.0:
+                    e = min(e, ds + base * inv_d)
+            if mode == 1:
+                if e < 1.0:
+                    e = e * (1.0 + 1e-9) + 1e-12
+                    mode = 2 if low <= e else 0
+                elif d2 > 0.0 or base < 0.0:
+                    mode = 2
+    return mode, e, base, rx0, ry0, rz0, rx1, ry1, rz1
 
 
-@njit(cache=True, nogil=True, inline="always", error_model="numpy")
-def _leaf(tris, first, count, ox, oy, oz, sx, sy, sz, gx, gy, gz, tmax, tmax2, n, dx, dy, dz, el, pm, alive, left):
-    """Test the fan against triangles [first, first + count): exact culls by the corners' heights over the
-    tangent planes and their elevation, then the cone test per live ray. Returns the rays left unoccluded."""
-    for t in range(first, first + count):
-        ax = tris[t, 0] - ox
-        ay = tris[t, 1] - oy
-        az = tris[t, 2] - oz
-        bx = tris[t, 3] - ox
-        by = tris[t, 4] - oy
-        bz = tris[t, 5] - oz
-        cx = tris[t, 6] - ox
-        cy = tris[t, 7] - oy
-        cz = tris[t, 8] - oz
-        hs = max(sx * ax + sy * ay + sz * az, sx * bx + sy * by + sz * bz, sx * cx + sy * cy + sz * cz)
-        if not (hs > 0.0):
-            continue
-        hg = max(gx * ax + gy * ay + gz * az, gx * bx + gy * by + gz * bz, gx * cx + gy * cy + gz * cz)
-        if not (hg > 0.0):
-            continue
+@njit(cache=True, inline="always")
+def _triangle_cone(ax, ay, az, bx, by, bz, cx, cy, cz, sx, sy, sz, gx, gy, gz, tmax2, low):
+    """The fan against one triangle (corners relative to the origin): exact culls by the corners' heights over
+    the tangent planes and their elevation bound e. Returns (ok, e, vol, e0, e1, e2): the cone from the origin
+    through the triangle, with inward edge normals e0 = b×c, e1 = c×a, e2 = a×b (signs flipped so that its volume
+    vol = a·(b×c) > 0); a ray d hits it iff d·e0, d·e1, d·e2 >= 0, at t = vol / Σ d·e_i."""
+    zero = 0.0
+    hs = max(sx * ax + sy * ay + sz * az, sx * bx + sy * by + sz * bz, sx * cx + sy * cy + sz * cz)
+    hg = max(gx * ax + gy * ay + gz * az, gx * bx + gy * by + gz * bz, gx * cx + gy * cy + gz * cz)
+    e = 2.0
+    ok = hs > 0.0 and hg > 0.0
+    if ok:
         lo = min(ax, bx, cx)
         hi = max(ax, bx, cx)
         qx = lo if lo > 0.0 else (-hi if hi < 0.0 else 0.0)
@@ -641,95 +523,49 @@ def _leaf(tris, first, count, ox, oy, oz, sx, sy, sz, gx, gy, gz, tmax, tmax2, n
         hi = max(az, bz, cz)
         qz = lo if lo > 0.0 else (-hi if hi < 0.0 else 0.0)
         d2 = qx * qx + qy * qy + qz * qz
-        e = 2.0
         if d2 > 0.0:
-            if not (d2 <= tmax2):
-                continue
             e = hs / math.sqrt(d2) * (1.0 + 1e-9) + 1e-12
-            if not (pm[n - 1] <= e):
-                continue
-        # Edge normals of the cone from the origin through the triangle, and its volume a·(b×c).
-        e0x = by * cz - bz * cy
-        e0y = bz * cx - bx * cz
-        e0z = bx * cy - by * cx
-        e1x = cy * az - cz * ay
-        e1y = cz * ax - cx * az
-        e1z = cx * ay - cy * ax
-        e2x = ay * bz - az * by
-        e2y = az * bx - ax * bz
-        e2z = ax * by - ay * bx
-        vol = ax * e0x + ay * e0y + az * e0z
-        if vol < 0.0:
-            vol = -vol
-            e0x = -e0x
-            e0y = -e0y
-            e0z = -e0z
-            e1x = -e1x
-            e1y = -e1y
-            e1z = -e1z
-            e2x = -e2x
-            e2y = -e2y
-            e2z = -e2z
-        if not (vol > 0.0 and vol < math.inf):
-            continue  # the origin lies in the triangle's plane, or the triangle is degenerate
-        left -= _occlude_by_triangle(e0x, e0y, e0z, e1x, e1y, e1z, e2x, e2y, e2z, vol, dx, dy, dz, el, alive,
-                                     e, tmax, _first_low(pm, n, e), n)
-        if left == 0:
-            break
-    return left
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _occlude_fan(nodes, links, parents, tris, leaf, ox, oy, oz, sx, sy, sz, gx, gy, gz, tmax, n, dx, dy, dz, el, pm,
-                 fdx, fdy, fdz, fix, fiy, fiz, fel, alive, stack):
-    """Clear alive[k] for every ray of the fan that hits a triangle within tmax. Returns the unoccluded count.
-
-    The walk starts at `leaf`, the leaf holding the triangle the origin sits on, and climbs to the root,
-    traversing at each step the sibling subtree of the node it came from: every node is visited or culled once,
-    the ancestors (whose boxes hold the origin, and which no cull could skip) cost nothing, and the nearest
-    geometry, the likeliest to occlude, comes first.
-
-    nodes (N, 10) float32: box lo xyz, hi xyz, then N xyz and h, the plane N·x <= h below which the node's
-    triangles lie.
-    """
-    tmax2 = tmax * tmax
-    left = _leaf(tris, links[leaf, 0], links[leaf, 1], ox, oy, oz, sx, sy, sz, gx, gy, gz, tmax, tmax2, n, dx, dy, dz,
-                 el, pm, alive, n)
-    child = leaf
-    while child != 0 and left > 0:
-        parent = parents[child]
-        stack[0] = links[parent, 0] if child == parent + 1 else parent + 1
-        sp = 1
-        while sp > 0 and left > 0:
-            sp -= 1
-            node = stack[sp]
-            if not _node_passes(nodes, node, ox, oy, oz, sx, sy, sz, gx, gy, gz, tmax, tmax2, n, pm, fdx, fdy, fdz,
-                                fix, fiy, fiz, fel, alive):
-                continue
-            count = links[node, 1]
-            if count == 0:
-                stack[sp] = links[node, 0]
-                stack[sp + 1] = node + 1
-                sp += 2
-            else:
-                left = _leaf(tris, links[node, 0], count, ox, oy, oz, sx, sy, sz, gx, gy, gz, tmax, tmax2, n, dx, dy,
-                             dz, el, pm, alive, left)
-        child = parent
-    return left
+            ok = d2 <= tmax2 and low <= e
+    e0x = by * cz - bz * cy
+    e0y = bz * cx - bx * cz
+    e0z = bx * cy - by * cx
+    e1x = cy * az - cz * ay
+    e1y = cz * ax - cx * az
+    e1z = cx * ay - cy * ax
+    e2x = ay * bz - az * by
+    e2y = az * bx - ax * bz
+    e2z = ax * by - ay * bx
+    vol = ax * e0x + ay * e0y + az * e0z
+    flip = -1.0 if vol < zero else 1.0
+    vol *= flip
+    # vol = 0: the origin lies in the triangle's plane (or the triangle is degenerate): no proper crossing.
+    ok = ok and vol > 0.0 and vol < math.inf
+    return (ok, e, vol, flip * e0x, flip * e0y, flip * e0z, flip * e1x, flip * e1y, flip * e1z,
+            flip * e2x, flip * e2y, flip * e2z)
 
 
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
 def _ambient_occlusion(nodes, links, parents, tris, leaves, points, shading, geometric, keys, n, tmax, offset, cos_t,
                        sin_t, want_bent, ao, bent):
+    """The fan of each sample against the BVH (see the module's docstring).
+
+    Per sample: the walk starts at the leaf holding the triangle the origin sits on and climbs to the root,
+    traversing at each step the sibling subtree of the node it came from: every node is reached once, the
+    ancestors (whose boxes hold the origin, and which no cull could skip) cost nothing, and the nearest geometry,
+    the likeliest to occlude, comes first. nodes (N, 10) float32: box lo xyz, hi xyz, then N xyz and h, the
+    plane N·x <= h below which the node's triangles lie.
+    """
     count = points.shape[0]
     blocks = (count + BLOCK - 1) // BLOCK
+    tmax2 = tmax * tmax
+    inv_n = 1.0 / n
     for blk in prange(blocks):
         dx = np.empty(n)
         dy = np.empty(n)
         dz = np.empty(n)
-        el = np.empty(n)
-        pm = np.empty(n)
-        fdx = np.empty(n, np.float32)
+        el = np.empty(n)  # elevation d·s, falling with k
+        pm = np.empty(n)  # running minimum of el
+        fdx = np.empty(n, np.float32)  # float32 copies for the box tests
         fdy = np.empty(n, np.float32)
         fdz = np.empty(n, np.float32)
         fix = np.empty(n, np.float32)
@@ -738,8 +574,11 @@ def _ambient_occlusion(nodes, links, parents, tris, leaves, points, shading, geo
         fel = np.empty(n, np.float32)
         alive = np.empty(n, np.uint8)
         stack = np.empty(STACK, np.int64)
+        tiny = np.float32(1e-30)
+        zero32 = np.float32(0.0)
         for f in range(blk * BLOCK, min(count, (blk + 1) * BLOCK)):
-            if leaves[f] < 0:
+            leaf = leaves[f]
+            if leaf < 0:
                 ao[f] = 1.0
                 bent[f, 0] = 0.0
                 bent[f, 1] = 0.0
@@ -758,25 +597,162 @@ def _ambient_occlusion(nodes, links, parents, tris, leaves, points, shading, geo
             ox = points[f, 0] + offset * gx
             oy = points[f, 1] + offset * gy
             oz = points[f, 2] + offset * gz
-            _fan(keys[f], n, cos_t, sin_t, sx, sy, sz, gx, gy, gz, dx, dy, dz)
-            _fan_setup(dx, dy, dz, sx, sy, sz, n, el, pm, fdx, fdy, fdz, fix, fiy, fiz, fel, alive)
-            left = _occlude_fan(nodes, links, parents, tris, leaves[f], ox, oy, oz, sx, sy, sz, gx, gy, gz, tmax, n,
-                                dx, dy, dz, el, pm, fdx, fdy, fdz, fix, fiy, fiz, fel, alive, stack)
+            # The fan.
+            key = keys[f]
+            tx, ty, tz, bx, by, bz = _frame(sx, sy, sz)
+            cps, sps = _fan_rotation(key, n)
+            for k in range(n):
+                x, y, z = _ray(key, k, inv_n, cos_t[k], sin_t[k], cps, sps, tx, ty, tz, bx, by, bz, sx, sy, sz, gx,
+                               gy, gz)
+                dx[k] = x
+                dy[k] = y
+                dz[k] = z
+                el[k] = x * sx + y * sy + z * sz
+                fel[k] = np.float32(el[k])
+                x32 = np.float32(x)
+                y32 = np.float32(y)
+                z32 = np.float32(z)
+                fdx[k] = x32
+                fdy[k] = y32
+                fdz[k] = z32
+                # A component under 1e-30 is taken as ±1e-30: no 0·inf in the slab test.
+                fix[k] = np.float32(1.0) / (x32 if abs(x32) >= tiny else (tiny if x32 >= zero32 else -tiny))
+                fiy[k] = np.float32(1.0) / (y32 if abs(y32) >= tiny else (tiny if y32 >= zero32 else -tiny))
+                fiz[k] = np.float32(1.0) / (z32 if abs(z32) >= tiny else (tiny if z32 >= zero32 else -tiny))
+                alive[k] = 1
+            low = math.inf
+            for k in range(n):
+                low = min(low, el[k])
+                pm[k] = low
+            # The walk.
+            left = n
+            stack[0] = leaf
+            sp = 1
+            climb = leaf
+            while left > 0:
+                if sp == 0:
+                    if climb == 0:
+                        break
+                    parent = parents[climb]
+                    stack[0] = links[parent, 0] if climb == parent + 1 else parent + 1
+                    sp = 1
+                    climb = parent
+                sp -= 1
+                node = stack[sp]
+                low = pm[n - 1]
+                mode, e, base, rx0, ry0, rz0, rx1, ry1, rz1 = _node_bound(
+                    np.float64(nodes[node, 0]), np.float64(nodes[node, 1]), np.float64(nodes[node, 2]),
+                    np.float64(nodes[node, 3]), np.float64(nodes[node, 4]), np.float64(nodes[node, 5]),
+                    np.float64(nodes[node, 6]), np.float64(nodes[node, 7]), np.float64(nodes[node, 8]),
+                    np.float64(nodes[node, 9]), ox, oy, oz, sx, sy, sz, gx, gy, gz, tmax2, low)
+                if mode == 0:
+                    continue
+                if mode == 2:
+                    # The rays no higher than e, against the box cut by N·(x − o) <= base, in float32 and
+                    # branch-free blocks of 16 (vector code), with the box grown by 1e-5 of its reach from the
+                    # origin, base by 1e-5 of (|base| + reach), e and tmax by 1e-6: far beyond float32 rounding.
+                    k0 = 0
+                    if e < 1.0:
+                        hi = n - 1
+                        while k0 < hi:
+                            mid = (k0 + hi) // 2
+                            if pm[mid] <= e:
+                                hi = mid
+                            else:
+                                k0 = mid + 1
+                    reach = max(abs(rx0), abs(rx1), abs(ry0), abs(ry1), abs(rz0), abs(rz1))
+                    pad = 1e-5 * reach + 1e-30
+                    grow = 1e-5 * (abs(base) + reach) if abs(base) < math.inf else 0.0
+                    bx0 = np.float32(rx0 - pad)
+                    by0 = np.float32(ry0 - pad)
+                    bz0 = np.float32(rz0 - pad)
+                    bx1 = np.float32(rx1 + pad)
+                    by1 = np.float32(ry1 + pad)
+                    bz1 = np.float32(rz1 + pad)
+                    nx32 = np.float32(nodes[node, 6])
+                    ny32 = np.float32(nodes[node, 7])
+                    nz32 = np.float32(nodes[node, 8])
+                    base32 = np.float32(base + grow)
+                    e32 = np.float32(e * (1.0 + 1e-6) + 1e-6)
+                    t32 = np.float32(tmax * (1.0 + 1e-6))
+                    found = False
+                    for a in range(k0, n, 16):
+                        for k in range(a, min(a + 16, n)):
+                            ta = bx0 * fix[k]
+                            tb = bx1 * fix[k]
+                            near = ta if ta < tb else tb
+                            far = tb if ta < tb else ta
+                            ta = by0 * fiy[k]
+                            tb = by1 * fiy[k]
+                            lo = ta if ta < tb else tb
+                            hi32 = tb if ta < tb else ta
+                            near = lo if lo > near else near
+                            far = hi32 if hi32 < far else far
+                            ta = bz0 * fiz[k]
+                            tb = bz1 * fiz[k]
+                            lo = ta if ta < tb else tb
+                            hi32 = tb if ta < tb else ta
+                            near = lo if lo > near else near
+                            far = hi32 if hi32 < far else far
+                            nd = fdx[k] * nx32 + fdy[k] * ny32 + fdz[k] * nz32
+                            tp = base32 / nd
+                            far = tp if (nd > zero32) & (tp < far) else far
+                            near = tp if (nd < zero32) & (tp > near) else near
+                            found |= (near <= far) & (far >= zero32) & (near <= t32) & (alive[k] != 0) & \
+                                (fel[k] <= e32) & ((nd != zero32) | (base32 >= zero32))
+                        if found:
+                            break
+                    if not found:
+                        continue
+                first = links[node, 0]
+                size = links[node, 1]
+                if size == 0:
+                    stack[sp] = first
+                    stack[sp + 1] = node + 1
+                    sp += 2
+                    continue
+                for t in range(first, first + size):
+                    ok, e, vol, e0x, e0y, e0z, e1x, e1y, e1z, e2x, e2y, e2z = _triangle_cone(
+                        tris[t, 0] - ox, tris[t, 1] - oy, tris[t, 2] - oz, tris[t, 3] - ox, tris[t, 4] - oy,
+                        tris[t, 5] - oz, tris[t, 6] - ox, tris[t, 7] - oy, tris[t, 8] - oz, sx, sy, sz, gx, gy, gz,
+                        tmax2, pm[n - 1])
+                    if not ok:
+                        continue
+                    k0 = 0
+                    hi = n - 1
+                    while k0 < hi:
+                        mid = (k0 + hi) // 2
+                        if pm[mid] <= e:
+                            hi = mid
+                        else:
+                            k0 = mid + 1
+                    cleared = 0
+                    for k in range(k0, n):
+                        w0 = dx[k] * e0x + dy[k] * e0y + dz[k] * e0z
+                        w1 = dx[k] * e1x + dy[k] * e1y + dz[k] * e1z
+                        w2 = dx[k] * e2x + dy[k] * e2y + dz[k] * e2z
+                        hit = (w0 >= 0.0) & (w1 >= 0.0) & (w2 >= 0.0) & (vol <= tmax * (w0 + w1 + w2)) & \
+                            (el[k] <= e) & (alive[k] != 0)
+                        cleared += hit
+                        alive[k] = alive[k] & ~np.uint8(hit)
+                    left -= cleared
+                    if left == 0:
+                        break
             ao[f] = left / n
             if want_bent:
-                bx = 0.0
-                by = 0.0
-                bz = 0.0
+                sumx = 0.0
+                sumy = 0.0
+                sumz = 0.0
                 for k in range(n):
-                    if alive[k] != 0:
-                        bx += dx[k]
-                        by += dy[k]
-                        bz += dz[k]
-                length = math.sqrt(bx * bx + by * by + bz * bz)
+                    w = np.float64(alive[k])
+                    sumx += w * dx[k]
+                    sumy += w * dy[k]
+                    sumz += w * dz[k]
+                length = math.sqrt(sumx * sumx + sumy * sumy + sumz * sumz)
                 if left > 0 and length > 0.0:
-                    bent[f, 0] = bx / length
-                    bent[f, 1] = by / length
-                    bent[f, 2] = bz / length
+                    bent[f, 0] = sumx / length
+                    bent[f, 1] = sumy / length
+                    bent[f, 2] = sumz / length
                 else:
                     bent[f, 0] = sx
                     bent[f, 1] = sy
