@@ -539,3 +539,20 @@ def test_banded_bake_gives_the_same_maps(spot, monkeypatch):
 
     assert {k: untimed(v) for k, v in banded.report["maps"].items()} == \
         {k: untimed(v) for k, v in whole.report["maps"].items()}
+
+
+def test_exr_files_hold_raw_heights(sphere5, tmp_path):
+    import OpenEXR
+
+    from baker.pipeline import write_outputs
+
+    high = scaled(sphere5, 0.96)
+    settings = BakeSettings(size=48, maps=("normal", "height"), space="object", front=0.06, back=0.06, padding=0,
+                            format="exr")
+    result = bake(sphere5, high, settings)
+    files = {o.map: o.path for o in write_outputs(result, tmp_path, settings)}
+    assert files["height"].name == "height.exr"
+    with OpenEXR.File(str(files["height"])) as exr:
+        height = exr.channels()["Y"].pixels
+    covered = covered_of(result)
+    np.testing.assert_allclose(height[covered], -0.04, atol=1e-3)  # inside the low surface: negative, as is
