@@ -476,7 +476,7 @@ def test_thickness_of_the_unit_sphere_is_its_radius(sphere5):
 
 
 def test_thickness_kernel_matches_brute_force(spot):
-    from baker.occlusion import fan_directions, sample_keys, thickness
+    from baker.occlusion import fan_directions, thickness
     from baker.voxelize import voxelize
 
     _, high = spot
@@ -493,7 +493,6 @@ def test_thickness_kernel_matches_brute_force(spot):
         if hit.any():
             depth = (offset * (g[f] @ -s_used[f]) + t[hit] * (directions[f][hit] @ s_used[f])).mean()
             assert value[f] == pytest.approx(depth, rel=1e-4)
-    assert sample_keys  # the public helper the sampler uses exists
 
 
 # --------------------------------------------------------------------------------------------------------------
