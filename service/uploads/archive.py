@@ -94,7 +94,7 @@ def extract(role: str, source: str | Path, dest: Path, limits: ZipLimits) -> Pur
     dest = dest.resolve()
     try:
         zf = zipfile.ZipFile(source)
-    except (zipfile.BadZipFile, OSError) as exc:
+    except (zipfile.BadZipFile, OSError, NotImplementedError, ValueError, EOFError) as exc:  # a damaged header
         raise InvalidUpload(f"{role}: not a valid zip file ({exc})", field=role) from None
     with zf:
         members = check_zip(role, zf, limits)

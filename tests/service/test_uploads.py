@@ -154,3 +154,16 @@ def test_client_filenames_are_cleaned():
     assert clean_filename("C:\\Users\\me\\spot low.obj", "low") == "spot low.obj"
     assert clean_filename("", "high") == "high"
     assert clean_filename("a\x00b;rm -rf.obj", "low") == "a_b_rm -rf.obj"
+
+
+def test_zip_whose_header_claims_an_unknown_version_is_refused(tmp_path):
+    """zipfile raises NotImplementedError (not BadZipFile) for a central directory needing version > 6.3."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        zf.writestr("m.obj", "v 0 0 0\n")
+    data = bytearray(buf.getvalue())
+    central = data.index(b"PK\x01\x02")
+    data[central + 6] = 84  # "version needed to extract": 8.4
+    (tmp_path / "u.zip").write_bytes(bytes(data))
+    with pytest.raises(InvalidUpload, match="not a valid zip"):
+        extract("high", tmp_path / "u.zip", tmp_path / "out", ZipLimits(1 << 20, 100.0, 10))
