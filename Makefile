@@ -41,7 +41,7 @@ serve: install dashboard
 	$(BIN)/meshbake serve $(ARGS)
 
 test: dev dashboard
-	$(BIN)/python -m pytest
+	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/python -m pytest  # tools the dev extra installs (hadolint) live in the venv
 
 bench: install
 	$(BIN)/python -m benchmarks
