@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["FORMATS", "COLORSPACES", "write_image", "write_mask", "encode_png", "to_preview_png", "srgb_encode"]
+__all__ = ["FORMATS", "COLORSPACES", "PngStream", "write_image", "write_mask", "encode_png", "to_preview_png", "srgb_encode"]
 
 FORMATS = ("png8", "png16", "exr")
 COLORSPACES = ("linear", "srgb")
@@ -345,19 +345,22 @@ def _deflater():
         return zlib, _ZLEVEL, _ZSTRATEGY
 
 
-def _deflate_piece(data: memoryview, start: int, stop: int, last: bool):
+def _deflate_piece(data: memoryview, start: int, stop: int, last: bool, prime: bytes = b"", first: bool = True):
     """Raw-deflate data[start:stop], primed with the 32 KiB before it, as one IDAT chunk's payload.
 
-    Returns (head, piece, running CRC of the chunk so far). The first piece's head is the zlib
+    prime: the bytes that came before data (a streamed band's predecessor), used when start is 0.
+    Returns (head, piece, running CRC of the chunk so far). The first piece of the first band's head is the zlib
     header; the last one's Adler-32 trailer is added by the caller.
     """
     mod, level, strategy = _deflater()
     if start > 0:
         co = mod.compressobj(level, mod.DEFLATED, -15, 9, strategy, zdict=data[max(0, start - _WINDOW):start])
+    elif prime:
+        co = mod.compressobj(level, mod.DEFLATED, -15, 9, strategy, zdict=prime[-_WINDOW:])
     else:
         co = mod.compressobj(level, mod.DEFLATED, -15, 9, strategy)
     piece = co.compress(data[start:stop]) + co.flush(mod.Z_FINISH if last else mod.Z_SYNC_FLUSH)
-    head = _ZLIB_HEADER if start == 0 else b""
+    head = _ZLIB_HEADER if start == 0 and first else b""
     return head, piece, zlib.crc32(piece, zlib.crc32(b"IDAT" + head))
 
 
@@ -377,52 +380,123 @@ def _combine_band_adlers(adlers: np.ndarray, height: int, row_bytes: int) -> int
     return adler
 
 
-def _idat_chunks(data: memoryview, adler: int) -> list:
-    """The zlib stream of `data` (whose Adler-32 is `adler`) as byte strings: whole IDAT chunks."""
+def _idat_chunks(data: memoryview, adler: int | None, prime: bytes = b"", first: bool = True) -> list:
+    """The zlib stream of `data` as byte strings: whole IDAT chunks.
+
+    For a whole image, adler is its Adler-32 and the stream is finished. A streamed band passes the bytes before
+    it as prime (first=False after the first band) and adler None until the last band, whose adler is that of
+    every band together.
+    """
     n = len(data)
+    last_band = adler is not None
     workers = _workers()
     if n < _SERIAL_BYTES or workers == 1:
-        pieces = [_deflate_piece(data, 0, n, True)]
+        pieces = [_deflate_piece(data, 0, n, last_band, prime, first)]
     else:
         count = max(1, min(4 * workers, n // _MIN_CHUNK))
         bounds = [(n * i // count, n * (i + 1) // count) for i in range(count)]
         from concurrent.futures import ThreadPoolExecutor
 
         with ThreadPoolExecutor(max_workers=min(workers, count)) as pool:
-            futures = [pool.submit(_deflate_piece, data, a, b, i == count - 1) for i, (a, b) in enumerate(bounds)]
+            futures = [pool.submit(_deflate_piece, data, a, b, last_band and i == count - 1, prime, first)
+                       for i, (a, b) in enumerate(bounds)]
             pieces = [f.result() for f in futures]
     out = []
     last = len(pieces) - 1
     for i, (head, piece, crc) in enumerate(pieces):
-        tail = struct.pack(">I", adler) if i == last else b""
+        tail = struct.pack(">I", adler) if last_band and i == last else b""
         out.append(struct.pack(">I", len(head) + len(piece) + len(tail)) + b"IDAT" + head)
         out.append(piece)
         out.append(tail + struct.pack(">I", zlib.crc32(tail, crc)))
     return out
 
 
-def _png_parts(kernel_out, width: int, height: int, bitdepth: int, channels: int, srgb: bool) -> list:
-    """A whole PNG file as a list of byte strings, from a row kernel's (scanlines, band Adler-32s)."""
-    scanlines, adlers = kernel_out
-    adler = _combine_band_adlers(adlers, height, scanlines.shape[1])
+def _png_head(width: int, height: int, bitdepth: int, channels: int, srgb: bool) -> list:
     ihdr = struct.pack(">IIBBBBB", width, height, bitdepth, _COLOR_TYPE[channels], 0, 0, 0)
     parts = [_PNG_SIGNATURE, _chunk(b"IHDR", ihdr)]
     if srgb:
         parts.append(_chunk(b"sRGB", b"\x00"))  # rendering intent: perceptual
+    return parts
+
+
+def _png_parts(kernel_out, width: int, height: int, bitdepth: int, channels: int, srgb: bool) -> list:
+    """A whole PNG file as a list of byte strings, from a row kernel's (scanlines, band Adler-32s)."""
+    scanlines, adlers = kernel_out
+    adler = _combine_band_adlers(adlers, height, scanlines.shape[1])
+    parts = _png_head(width, height, bitdepth, channels, srgb)
     parts.extend(_idat_chunks(memoryview(scanlines.reshape(-1)), adler))
     parts.append(_chunk(b"IEND", b""))
     return parts
 
 
-def _png_parts_from_float(img: np.ndarray, bitdepth: int, colorspace: str) -> list:
-    h, w, c = img.shape
+def _quantiser(bitdepth: int, colorspace: str):
     maxval = 65535 if bitdepth == 16 else 255
     if colorspace == "srgb":
-        thresholds, start, grid = _srgb_tables(maxval)
-    else:
-        thresholds, start, grid = _NO_TABLE_F, _NO_TABLE_I, 0.0
+        return (maxval, *_srgb_tables(maxval))
+    return maxval, _NO_TABLE_F, _NO_TABLE_I, 0.0
+
+
+def _png_parts_from_float(img: np.ndarray, bitdepth: int, colorspace: str) -> list:
+    h, w, c = img.shape
+    maxval, thresholds, start, grid = _quantiser(bitdepth, colorspace)
     kernel_out = _png_rows_float(img.reshape(h, w * c), c, maxval, thresholds, start, grid, _FILTER)
     return _png_parts(kernel_out, w, h, bitdepth, c, colorspace == "srgb")
+
+
+class PngStream:
+    """A PNG written band by band of rows, top to bottom, into a binary file object.
+
+    For maps too big to hold whole (8192² and up): memory is one band's scanlines, whatever the image size. The
+    bytes equal encode_png's for the same image except for how the IDAT chunks are cut (each band's deflate is
+    primed with the 32 KiB before it, so the stream is one zlib stream).
+    """
+
+    def __init__(self, out, width: int, height: int, channels: int, bitdepth: int = 16,
+                 colorspace: str = "linear"):
+        if bitdepth not in (8, 16):
+            raise ValueError(f"bitdepth must be 8 or 16, not {bitdepth!r}")
+        if channels not in _COLOR_TYPE:
+            raise ValueError(f"channels must be 1, 3 or 4, not {channels!r}")
+        _check_colorspace(colorspace)
+        self.out, self.width, self.height, self.channels = out, width, height, channels
+        self.bitdepth = bitdepth
+        self._quant = _quantiser(bitdepth, colorspace)
+        self._prev = None  # the last float row written: the filter of the next band's first row needs it
+        self._tail = b""  # the last 32 KiB of scanline bytes: primes the next band's deflate
+        self._adler = 1
+        self.rows = 0
+        for part in _png_head(width, height, bitdepth, channels, colorspace == "srgb"):
+            out.write(part)
+
+    def write(self, rows) -> None:
+        """Append rows: float (n, width, channels), the next n rows of the image."""
+        img = _as_image(rows)
+        n = img.shape[0]
+        if img.shape[1:] != (self.width, self.channels):
+            raise ValueError(f"rows must be (n, {self.width}, {self.channels}); got shape {img.shape}")
+        if not (self.rows + n <= self.height):
+            raise ValueError(f"{self.rows + n} rows written to a PNG of height {self.height}")
+        block = img if self._prev is None else np.concatenate([self._prev, img])
+        maxval, thresholds, start, grid = self._quant
+        scanlines, _ = _png_rows_float(block.reshape(len(block), -1), self.channels, maxval, thresholds, start,
+                                       grid, _FILTER)
+        if self._prev is not None:
+            scanlines = scanlines[1:]
+        flat = memoryview(np.ascontiguousarray(scanlines).reshape(-1))
+        self._adler = adler32_combine(self._adler, int(_adler32_rows(scanlines)), len(flat))
+        first = self.rows == 0
+        self.rows += n
+        last = self.rows == self.height
+        for part in _idat_chunks(flat, self._adler if last else None, self._tail, first=first):
+            self.out.write(part)
+        self._tail = bytes(flat[-_WINDOW:]) if len(flat) >= _WINDOW else (self._tail + bytes(flat))[-_WINDOW:]
+        self._prev = img[-1:].copy()
+        if last:
+            self.out.write(_chunk(b"IEND", b""))
+
+    @property
+    def complete(self) -> bool:
+        return self.rows == self.height
 
 
 def encode_png(image, bitdepth: int = 16, colorspace: str = "linear") -> bytes:

@@ -25,6 +25,7 @@ CancelCheck = Callable[[], bool]  # returns True when the bake should stop; bake
 
 MAX_FRAGMENTS_PER_BAND = 1 << 22  # about 100 MB of fragment, hit and value arrays per band
 MAX_BUFFER_BYTES_PER_BAND = 256 << 20  # the band's accumulation buffer and coverage
+MAX_BAND_BYTES = 448 << 20  # all of one band: fragments, hits, values, buffer and the band's resolved images
 CHUNK = 1 << 20  # fragments per kernel call: the grain of progress reports and cancel checks
 FLAT_TANGENT = (0.5, 0.5, 1.0)  # empty texels of a tangent-space map, as Blender writes them
 EXTENSIONS = {"png8": "png", "png16": "png", "exr": "exr"}
@@ -80,17 +81,29 @@ def _frame(low: Mesh, settings: BakeSettings, prof) -> tuple[np.ndarray, np.ndar
     return np.ascontiguousarray(tangents, np.float32), np.ascontiguousarray(signs, np.float32)
 
 
+def _fragments_estimate(corner_uvs: np.ndarray, width: int, height: int, sub: int) -> float:
+    """Fragments a bake will make: the UV area in texels (plus a fifth for chart edges) times the samples."""
+    from .fragment import uv_area_texels
+
+    return float(np.nansum(uv_area_texels(corner_uvs, width, height))) * sub * sub * 1.2 + 1
+
+
+def _row_bytes(fragments: float, width: int, height: int, channels: int) -> float:
+    """Bytes one texel row costs while its band is baked: its share of the fragment, hit and value arrays, its
+    accumulation buffer and coverage, and its resolved images (the normal's 3 channels and 3 per other map)."""
+    return fragments / height * (40 + 4 * channels) + width * (4 * (channels + 1) + 4 * (channels - 1) + 8)
+
+
 def _bands(corner_uvs: np.ndarray, width: int, height: int, sub: int, channels: int) -> list[tuple[int, int]]:
     """Row bands that keep the fragment lists and the accumulation buffer of one band bounded.
 
-    Fragments are estimated from the UV area in texels (plus a fifth for chart edges), spread evenly over rows.
+    Fragments are estimated from the UV area (spread evenly over rows).
     """
-    from .fragment import uv_area_texels
-
-    estimate = float(np.nansum(uv_area_texels(corner_uvs, width, height))) * sub * sub * 1.2 + 1
+    estimate = _fragments_estimate(corner_uvs, width, height, sub)
     by_fragments = math.ceil(estimate / MAX_FRAGMENTS_PER_BAND)
     by_buffer = math.ceil(width * height * (channels + 1) * 4 / MAX_BUFFER_BYTES_PER_BAND)
-    n = max(1, by_fragments, by_buffer)
+    by_total = math.ceil(height * _row_bytes(estimate, width, height, channels) / MAX_BAND_BYTES)
+    n = max(1, by_fragments, by_buffer, by_total)
     rows = math.ceil(height / n)
     return [(r, min(r + rows, height)) for r in range(0, height, rows)]
 
@@ -98,8 +111,15 @@ def _bands(corner_uvs: np.ndarray, width: int, height: int, sub: int, channels: 
 DEFAULT_MEMORY_LIMIT = int(1.75 * 2**30)  # fits a 2 GiB container with room for the interpreter
 
 
-def estimate_memory(low: Mesh, high: Mesh, settings: BakeSettings) -> int:
-    """Peak bytes a bake will need, from its sizes alone: meshes, grid, output images, one band, encoding."""
+OCCLUSION_MAPS = ("ao", "bentnormal", "thickness")  # they build a BVH over the high mesh (baker.occlusion)
+
+
+def estimate_memory(low: Mesh, high: Mesh, settings: BakeSettings, *, streamed: bool = False) -> int:
+    """Peak bytes a bake will need, from its sizes alone: meshes, grids, kept images, one band, encoding.
+
+    streamed: PNG maps go to their files band by band (bake_files), so only EXR maps, the miss and fragment
+    images and the coverage masks are held whole; `fill` needs every image whole.
+    """
     from .voxelize import resolution_for
 
     t, w, h = high.triangle_count, *settings.size
@@ -109,21 +129,37 @@ def estimate_memory(low: Mesh, high: Mesh, settings: BakeSettings) -> int:
     voxels = min(float(np.prod(np.ceil(extent / (extent.max() / n)))), 2**24)
     mesh = t * (12 + 36 + (48 if high.corner_uvs is not None else 0)) + len(high.positions) * 24
     grid = voxels * 4 + t * (96 + 4 * 3 + 8 * 3 + 8)
-    channels = [3 if m in ("normal", "fragments") else (1 if m == "miss" else 3) for m in settings.maps]
-    images = w * h * (4 * (sum(channels) + 3) + 2)
-    band = MAX_FRAGMENTS_PER_BAND * (40 + 4 * (4 + 3 * len(settings.maps))) + MAX_BUFFER_BYTES_PER_BAND
-    encode = w * h * 3 * 2 * 1.5  # the largest map's scanlines and its compressed stream
+    if any(m in OCCLUSION_MAPS for m in settings.maps):
+        grid += t * 300  # the occlusion BVH: nodes, links, parents, leaf triangles, and its build's scratch
+    from .maps import accumulated
+
+    whole = settings.fill or not streamed
+    kept = 0
+    for m in settings.maps:
+        channels = 1 if m == "miss" else 3
+        if whole or m in ("miss", "fragments") or map_format(settings, m)[0] == "exr":
+            kept += channels
+    images = w * h * (4 * kept + 2)  # + the covered and missed masks
+    sub = int(round(math.sqrt(settings.samples)))
+    channels = 4 + 3 * len(accumulated(settings.maps))
+    first, last = _bands(low.corner_uvs, w, h, sub, channels)[0] if low.corner_uvs is not None else (0, h)
+    rows = min(h, last - first + (0 if settings.fill else 2 * settings.padding))
+    fragments = _fragments_estimate(low.corner_uvs, w, h, sub) if low.corner_uvs is not None else w * h
+    band = rows * _row_bytes(fragments, w, h, channels)
+    encode = (w * rows if streamed and not settings.fill else w * h) * 3 * 2 * 2.5
     low_mesh = low.triangle_count * 400
     return int(150 * 2**20 + mesh + grid + images + band + encode + low_mesh)
 
 
 def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = None,
          progress: Progress | None = None, cancel: CancelCheck | None = None,
-         memory_limit: int | None = None, grid=None) -> BakeResult:
+         memory_limit: int | None = None, grid=None, sink: "MapStreams | None" = None) -> BakeResult:
     """Bake the maps of `settings` from high onto low's UV layout.
 
     With memory_limit (bytes), a bake whose estimated peak would pass it is refused before it starts.
     grid: the high mesh's voxel grid when the caller built it already (UDIM tiles share one; baker.udim).
+    sink: takes the maps it wants band by band, top to bottom, as they are finished (bake_files streams PNG
+    maps to their files this way); those maps are then absent from the result's images.
     """
     from .accumulate import accumulate, new_buffer, resolve_channels, resolve_normals
     from .fragment import fragment
@@ -142,7 +178,7 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
 
     _check_inputs(low, high, cage)
     if memory_limit is not None:
-        need = estimate_memory(low, high, settings)
+        need = estimate_memory(low, high, settings, streamed=sink is not None)
         if need > memory_limit:
             raise LimitError(f"this bake needs about {need / 2**30:.2f} GiB, over the memory limit of "
                              f"{memory_limit / 2**30:.2f} GiB: lower the size or the maps, or raise the limit",
@@ -197,6 +233,12 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
     report_maps: dict = {}
 
     def keep(name: str, band_image: np.ndarray, r0: int, r1: int, a: int) -> None:
+        if sink is not None and sink.wants(name):
+            with prof.stage("EncodeBands", 1):
+                sink.write(name, band_image[r0 - a:r1 - a])
+            return
+        if name == "normal" and "normal" not in settings.maps:
+            return  # accumulated for the coverage only
         if name not in images:
             images[name] = np.empty((height, width, band_image.shape[2]), np.float32)
         images[name][r0:r1] = band_image[r0 - a:r1 - a]
@@ -246,7 +288,8 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
             covered[r0:r1] = band_covered[r0 - a:r1 - a]
             missed[r0:r1] = ((coverage > 0) & (buffer[:, 3] <= 0)).reshape(b - a, width)[r0 - a:r1 - a]
             with prof.stage("FilterUncastPixels", 1):
-                keep("normal", _pad(encoded, band_covered, settings), r0, r1, a)
+                encoded = _pad(encoded, band_covered, settings)
+            keep("normal", encoded, r0, r1, a)
             for k, spec in enumerate(aux):
                 with prof.stage("Resolve:" + spec.name, 1):
                     mean = resolve_channels(buffer, 4 + 3 * k).reshape(b - a, width, 3)
@@ -254,7 +297,8 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
                     image = np.ascontiguousarray(image, np.float32)
                     image[~band_covered] = spec.background
                 with prof.stage("FilterUncastPixels", 1):
-                    keep(spec.name, _pad(image, band_covered, settings), r0, r1, a)
+                    image = _pad(image, band_covered, settings)
+                keep(spec.name, image, r0, r1, a)
             del buffer, coverage
             check_cancel()
     report_progress("fill", 0.9)
@@ -264,8 +308,6 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
         with prof.stage("FilterUncastPixels", 1):
             for name in list(images):
                 images[name] = fill_all(images[name], covered)
-    if "normal" not in settings.maps:
-        del images["normal"]
     if "fragments" in settings.maps:
         from .fragment import debug_image
 
@@ -383,23 +425,106 @@ def map_format(settings: BakeSettings, name: str) -> tuple[str, str]:
     return settings.format or entry.default_format, entry.colorspace
 
 
-def write_outputs(result: BakeResult, outdir: str | Path, settings: BakeSettings) -> list[OutputFile]:
-    """Write every map as OUTDIR/<map>.<ext>, and report.json."""
+class MapStreams:
+    """The bake's sink in bake_files: PNG maps are encoded band by band into their files as the bake finishes
+    each band, so an 8192² bake never holds a whole map. EXR maps, the miss and fragment images, and every map
+    of a `fill` bake (which needs whole images) stay with the result and are written after it.
+
+    With glb, the 8-bit textures of low_baked.glb are encoded alongside, into memory.
+    """
+
+    def __init__(self, outdir: Path, settings: BakeSettings, glb: bool):
+        self.outdir, self.settings, self.glb = Path(outdir), settings, glb
+        self.open: dict[str, tuple] = {}  # map -> (PngStream, file, temporary path, OutputFile)
+        self.textures: dict[str, tuple] = {}  # glTF slot -> (PngStream, BytesIO)
+        self.encode_s: dict[str, float] = {}
+
+    def wants(self, name: str) -> bool:
+        return (name in self.settings.maps and name not in ("miss", "fragments")
+                and map_format(self.settings, name)[0] != "exr")
+
+    def write(self, name: str, rows: np.ndarray) -> None:
+        from .encode import PngStream
+
+        t0 = time.perf_counter()
+        if name not in self.open:
+            fmt, colorspace = map_format(self.settings, name)
+            path = self.outdir / f"{name}.{EXTENSIONS[fmt]}"
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+            f = open(tmp, "wb")
+            stream = PngStream(f, self.settings.size[0], self.settings.size[1], rows.shape[2],
+                               16 if fmt == "png16" else 8, colorspace)
+            self.open[name] = (stream, f, tmp, OutputFile(name, fmt, path))
+        self.open[name][0].write(rows)
+        if self.glb:
+            self._texture(name, rows)
+        self.encode_s[name] = self.encode_s.get(name, 0.0) + time.perf_counter() - t0
+
+    def _texture(self, name: str, rows: np.ndarray) -> None:
+        import io
+
+        from .encode import PngStream
+
+        texture = _glb_texture(name, rows, self.settings)
+        if texture is None:
+            return
+        slot, pixels, colorspace = texture
+        if slot not in self.textures:
+            buffer = io.BytesIO()
+            self.textures[slot] = (PngStream(buffer, self.settings.size[0], self.settings.size[1],
+                                             pixels.shape[2], 8, colorspace), buffer)
+        self.textures[slot][0].write(pixels)
+
+    def finish(self) -> dict[str, OutputFile]:
+        """Close and rename every streamed file; returns them by map."""
+        done = {}
+        for name, (stream, f, tmp, output) in self.open.items():
+            f.close()
+            if not stream.complete:
+                raise RuntimeError(f"{name}: {stream.rows} of {stream.height} rows were baked")
+            os.replace(tmp, output.path)
+            done[name] = output
+        self.open = {}
+        return done
+
+    def glb_textures(self) -> dict[str, bytes]:
+        return {slot: buffer.getvalue() for slot, (stream, buffer) in self.textures.items() if stream.complete}
+
+    def abort(self) -> None:
+        for _, f, tmp, _ in self.open.values():
+            f.close()
+            tmp.unlink(missing_ok=True)
+        self.open = {}
+
+
+def write_outputs(result: BakeResult, outdir: str | Path, settings: BakeSettings, *,
+                  streams: MapStreams | None = None) -> list[OutputFile]:
+    """Write every map as OUTDIR/<map>.<ext>, and report.json. streams: maps bake already wrote band by band."""
     from .encode import write_image
 
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
+    streamed = streams.finish() if streams is not None else {}
+    if streams is not None:
+        for name, seconds in streams.encode_s.items():
+            result.report.setdefault("encode_s", {})[name] = round(seconds, 6)
     files = []
-    for name, image in result.images.items():
+    for name in dict.fromkeys([*settings.maps, *result.images]):
+        if name in streamed:
+            files.append(streamed[name])
+            continue
+        if name not in result.images:
+            continue
         fmt, colorspace = map_format(settings, name)
         path = out / f"{name}.{EXTENSIONS[fmt]}"
         t0 = time.perf_counter()
-        write_image(path, image, fmt, colorspace)
+        write_image(path, result.images[name], fmt, colorspace)
         result.report.setdefault("encode_s", {})[name] = round(time.perf_counter() - t0, 6)
         files.append(OutputFile(name, fmt, path))
-    if result.tangents is not None and "normal" in result.images:
+    if result.tangents is not None and "normal" in settings.maps:
         path = out / "low_baked.glb"
-        _write_atomic(path, _baked_glb(result, settings))
+        textures = streams.glb_textures() if streams is not None else {}
+        _write_atomic(path, _baked_glb(result, settings, textures))
         files.append(OutputFile("low_baked", "glb", path))
     report_path = out / "report.json"
     report_path.write_text(json.dumps(result.report, indent=2))
@@ -407,22 +532,38 @@ def write_outputs(result: BakeResult, outdir: str | Path, settings: BakeSettings
     return files
 
 
-def _baked_glb(result: BakeResult, settings: BakeSettings) -> bytes:
-    """low_baked.glb: the maps glTF has a slot for, 8-bit, the normal map green up as glTF decodes it."""
+GLB_SLOTS = {"normal": ("normal", "linear"), "basecolor": ("basecolor", "srgb"), "ao": ("occlusion", "linear"),
+             "emissive": ("emissive", "srgb")}
+
+
+def _glb_texture(name: str, pixels: np.ndarray, settings: BakeSettings):
+    """(glTF slot, pixels as the slot wants them, colour space), or None for a map glTF has no slot for.
+
+    glTF decodes normal maps green up, and reads occlusion from the red channel.
+    """
+    if name not in GLB_SLOTS:
+        return None
+    slot, colorspace = GLB_SLOTS[name]
+    if name == "normal" and not settings.green_up:
+        pixels = pixels.copy()
+        pixels[..., 1] = 1.0 - pixels[..., 1]
+    if name == "ao":
+        pixels = np.repeat(pixels[..., :1], 3, axis=2)
+    return slot, pixels, colorspace
+
+
+def _baked_glb(result: BakeResult, settings: BakeSettings, textures: dict[str, bytes]) -> bytes:
+    """low_baked.glb: the maps glTF has a slot for, 8-bit. textures: slots already encoded (streamed maps)."""
     from .encode import encode_png
     from .export import baked_glb
 
-    normal = result.images["normal"]
-    if not settings.green_up:
-        normal = normal.copy()
-        normal[..., 1] = 1.0 - normal[..., 1]
-    textures = {"normal": encode_png(normal, 8, "linear")}
-    if "basecolor" in result.images:
-        textures["basecolor"] = encode_png(result.images["basecolor"], 8, "srgb")
-    if "ao" in result.images:
-        textures["occlusion"] = encode_png(np.repeat(result.images["ao"][..., :1], 3, axis=2), 8, "linear")
-    if "emissive" in result.images:
-        textures["emissive"] = encode_png(result.images["emissive"], 8, "srgb")
+    textures = dict(textures)
+    for name, image in result.images.items():
+        texture = _glb_texture(name, image, settings)
+        if texture is not None and texture[0] not in textures:
+            slot, pixels, colorspace = texture
+            textures[slot] = encode_png(pixels, 8, colorspace)
+    textures = {slot: textures[slot] for slot, _ in GLB_SLOTS.values() if slot in textures}
     extras = {"tangents": settings.tangents, "bitangent": settings.bitangent,
               "triangulation": result.report["tangents"]["triangulation"], "baker": result.report["baker"]}
     return baked_glb(result.low, result.tangents, result.signs, textures, extras)
@@ -453,12 +594,20 @@ def bake_files(low: str | Path, high: str | Path, outdir: str | Path, settings: 
 
         return bake_files_tiles(low_mesh, high_mesh, cage_mesh, outdir, settings, load_s, t0, progress=progress,
                                 cancel=cancel, memory_limit=memory_limit)
-    result = bake(low_mesh, high_mesh, settings, cage=cage_mesh, progress=progress, cancel=cancel,
-                  memory_limit=memory_limit)
-    result.report["memory_estimate_bytes"] = estimate_memory(low_mesh, high_mesh, settings)
-    result.report["stages"].insert(0, {"stage": "LoadMeshes", "count": 2 + (cage is not None),
-                                       "self_s": round(load_s, 6), "total_s": round(load_s, 6), "depth": 0})
-    outputs = write_outputs(result, outdir, settings)
+    Path(outdir).mkdir(parents=True, exist_ok=True)
+    streams = None if settings.fill else MapStreams(Path(outdir), settings, glb=settings.space == "tangent")
+    try:
+        result = bake(low_mesh, high_mesh, settings, cage=cage_mesh, progress=progress, cancel=cancel,
+                      memory_limit=memory_limit, sink=streams)
+        result.report["memory_estimate_bytes"] = estimate_memory(low_mesh, high_mesh, settings,
+                                                                 streamed=streams is not None)
+        result.report["stages"].insert(0, {"stage": "LoadMeshes", "count": 2 + (cage is not None),
+                                           "self_s": round(load_s, 6), "total_s": round(load_s, 6), "depth": 0})
+        outputs = write_outputs(result, outdir, settings, streams=streams)
+    except BaseException:
+        if streams is not None:
+            streams.abort()  # no half-written map is left behind
+        raise
     result.report["total_s"] = round(time.perf_counter() - t0, 6)
     (Path(outdir) / "report.json").write_text(json.dumps(result.report, indent=2))
     if progress:

@@ -140,3 +140,35 @@ def test_banded_bake_equals_the_whole_image_bake(spot, monkeypatch, padding, fil
     for name in ("normal", "miss"):
         np.testing.assert_array_equal(banded.images[name], whole.images[name])
     assert banded.report["rays"]["cast"] == whole.report["rays"]["cast"]
+
+
+def test_bake_files_streams_png_maps_band_by_band_to_the_same_codes(spot, meshes, tmp_path, monkeypatch):
+    """bake_files encodes PNG maps band by band (no whole map held): the files decode to the codes of the
+    whole-image bake's maps, rounded as the encoder documents, and low_baked.glb's texture too."""
+    import io
+
+    import png
+
+    import baker.pipeline as pipeline
+
+    low, high = spot
+    settings = BakeSettings(size=256, front=0.06, back=0.06, maps="normal,height,ao", ao_rays=4, green="down")
+    whole = bake(low, high, settings).images
+    monkeypatch.setattr(pipeline, "MAX_BAND_BYTES", 1 << 20)
+    report, outputs = pipeline.bake_files(meshes / "spot" / "spot_low.obj", meshes / "spot" / "spot_high.obj",
+                                          tmp_path, settings)
+    assert report["bands"] >= 4 and "EncodeBands" in [s["stage"] for s in report["stages"]]
+    assert {o.map for o in outputs} == {"normal", "height", "ao", "low_baked", "report"}
+    for name, bits in (("normal", 16), ("height", 16), ("ao", 8)):
+        w, h, rows, info = png.Reader(filename=str(tmp_path / f"{name}.png")).read()
+        codes = np.vstack([np.asarray(r, np.int64) for r in rows]).reshape(h, w, info["planes"])
+        expected = np.rint(np.clip(whole[name].astype(np.float64), 0, 1) * (2**bits - 1)).astype(np.int64)
+        np.testing.assert_array_equal(codes, expected, err_msg=name)
+    glb = (tmp_path / "low_baked.glb").read_bytes()
+    start = glb.index(b"\x89PNG\r\n\x1a\n")
+    w, h, rows, _ = png.Reader(file=io.BytesIO(glb[start:])).read()
+    texture = np.vstack([np.asarray(r, np.int64) for r in rows]).reshape(h, w, 3)
+    green_up = whole["normal"].astype(np.float64).copy()
+    green_up[..., 1] = 1 - green_up[..., 1]  # glTF reads normal maps green up
+    np.testing.assert_array_equal(texture, np.rint(np.clip(green_up, 0, 1) * 255).astype(np.int64))
+    assert not list(tmp_path.glob(".*.tmp"))

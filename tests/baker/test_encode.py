@@ -383,3 +383,47 @@ def test_every_filter_the_kernel_knows_decodes_right(filt):
         data = b"".join(encode._png_parts(rows, w, h, bits, c, False))
         arr, _ = decode_pypng(data)
         np.testing.assert_array_equal(arr, expected_codes(img, bits))
+
+
+# ------------------------------------------------------------------------------------------ streamed PNG
+
+
+@pytest.mark.parametrize("bits,shape,colorspace", [(16, (700, 650, 3), "linear"), (8, (301, 97, 1), "srgb"),
+                                                   (16, (9, 5, 4), "linear"), (8, (1200, 1100, 3), "linear")])
+def test_streamed_png_decodes_to_the_rounded_values_whatever_the_bands(bits, shape, colorspace):
+    """Rows written in uneven bands (one row, a few, many) form one valid PNG with the documented codes."""
+    rng = np.random.default_rng(sum(shape))
+    h, w, c = shape
+    img = random_image(rng, h, w, c, -0.1, 1.1)
+    img[h // 4 : h // 2] = 0.5  # flat runs that reach across band edges
+    out = io.BytesIO()
+    stream = encode.PngStream(out, w, h, c, bits, colorspace)
+    row, sizes = 0, iter([1, 2, 3] + [500] * 10)
+    while row < h:
+        size = next(sizes)
+        stream.write(img[row : row + size])
+        row += size
+    assert stream.complete
+    data = out.getvalue()
+    chunks = png_chunks(data)
+    assert chunks[0][0] == b"IHDR" and chunks[-1][0] == b"IEND"
+    raw = zlib.decompress(b"".join(p for k, p in chunks if k == b"IDAT"))  # one zlib stream, Adler-32 checked
+    assert len(raw) == h * (1 + w * c * bits // 8)
+    arr, info = decode_pypng(data)
+    assert info["bitdepth"] == bits and info["planes"] == c
+    if colorspace == "linear":
+        np.testing.assert_array_equal(arr, expected_codes(img, bits))
+    else:
+        closed = np.vectorize(lambda v: srgb_closed_form(min(max(v, 0.0), 1.0)))(img.astype(np.float64))
+        np.testing.assert_array_equal(arr, np.rint(closed * MAXVAL[bits]).astype(np.int64))
+    if bits == 8:
+        np.testing.assert_array_equal(decode_pillow(data), arr)
+
+
+def test_streamed_png_refuses_wrong_rows():
+    stream = encode.PngStream(io.BytesIO(), 4, 3, 3, 16)
+    with pytest.raises(ValueError, match="rows must be"):
+        stream.write(np.zeros((1, 5, 3), np.float32))
+    stream.write(np.zeros((3, 4, 3), np.float32))
+    with pytest.raises(ValueError, match="height 3"):
+        stream.write(np.zeros((1, 4, 3), np.float32))
