@@ -22,7 +22,8 @@ from .jobs.service import result_prefix
 
 MIN_SIDE, MAX_SIDE, DEFAULT_SIDE = 16, 2048, 512
 RAW_IN_EXR = frozenset({"height", "curvature", "thickness"})  # baker/maps.py: raw object-space values in EXR
-INPUT_MEDIA_TYPES = {"obj": "text/plain", "gltf": "model/gltf+json", "glb": "model/gltf-binary"}
+INPUT_MEDIA_TYPES = {"obj": "text/plain", "gltf": "model/gltf+json", "glb": "model/gltf-binary",
+                     "usda": "text/plain", "usdz": "model/vnd.usdz+zip"}
 
 
 @dataclass

@@ -1,4 +1,4 @@
-"""Safe extraction of .zip uploads (an OBJ or glTF with its materials and textures).
+"""Safe extraction of .zip uploads (an OBJ or glTF with its materials and textures, a USD stage with its layers).
 
 Refused: names that are absolute, hold '..', backslashes or drive letters; links; encrypted members; more members
 than the limit; a declared total over the limit; members that expand more than the ratio limit (zip bombs); members
@@ -15,7 +15,7 @@ from pathlib import Path, PurePosixPath
 
 from ..errors import InvalidUpload, LimitExceeded
 
-MESH_EXTENSIONS = (".obj", ".gltf", ".glb")
+MESH_EXTENSIONS = (".obj", ".gltf", ".glb", ".fbx", ".usd", ".usda", ".usdc", ".usdz")
 _DRIVE = re.compile(r"^[A-Za-z]:")
 _RATIO_FLOOR = 1 << 20  # members smaller than this may compress as well as they like
 
@@ -81,11 +81,11 @@ def check_zip(role: str, zf: zipfile.ZipFile, limits: ZipLimits) -> list[tuple[z
 def find_mesh(role: str, paths: list[PurePosixPath]) -> PurePosixPath:
     meshes = [p for p in paths if p.suffix.lower() in MESH_EXTENSIONS]
     if not meshes:
-        raise InvalidUpload(f"{role}: the zip holds no mesh (.obj, .gltf or .glb)", field=role)
+        raise InvalidUpload(f"{role}: the zip holds no mesh (.obj, .gltf, .glb, .fbx or .usd*)", field=role)
     if len(meshes) > 1:
         names = ", ".join(p.as_posix() for p in meshes[:5])
-        raise InvalidUpload(f"{role}: the zip holds {len(meshes)} meshes ({names}); send one mesh per zip",
-                            field=role)
+        raise InvalidUpload(f"{role}: the zip holds {len(meshes)} meshes ({names}); send one mesh per zip (a USD "
+                            "stage with its layers as one .usdz)", field=role)
     return meshes[0]
 
 

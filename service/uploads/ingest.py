@@ -38,15 +38,17 @@ class StoredInput:
     sha256: str
     size: int
     filename: str
-    format: str  # obj | gltf | glb
+    format: str  # obj | gltf | glb | fbx | usd | usda | usdc | usdz
     archive: bool = False
     member: str | None = None  # the mesh inside the archive
     triangles: int = 0
     warnings: list[str] = field(default_factory=list)
+    parts: list[dict] | None = field(default=None, repr=False)  # for matching names at submission; not stored
 
     def to_json(self) -> dict:
         d = asdict(self)
         d.pop("role")
+        d.pop("parts")
         return d
 
 
@@ -65,14 +67,18 @@ def _copy_hashing(role: str, src: BinaryIO, dest: Path, budget: int, limit: int)
 
 
 def receive(role: str, filename: str | None, src: BinaryIO, scratch: Path, *, budget: int, upload_limit: int,
-            zip_limits: ZipLimits, max_triangles: int) -> tuple[StoredInput, Path]:
+            zip_limits: ZipLimits, max_triangles: int, uv_set=None, parts: bool = False,
+            both_sides: bool = False) -> tuple[StoredInput, Path]:
     """Copy one upload into scratch/role/, check it, and describe it. Nothing is stored yet.
-    Returns the description and the local file to store."""
+    Returns the description and the local file to store.
+    uv_set: the low mesh's UV set (settings.uv_set). parts: list the part names (match: name). both_sides: the low
+    file holds the high parts too, so only its _low parts need UVs (groups.split_sides checks them)."""
     name = clean_filename(filename, role)
     suffix = PurePosixPath(name).suffix.lower()
     if suffix not in (*MESH_EXTENSIONS, ".zip"):
-        raise InvalidUpload(f"{role}: {name!r} is not a file meshbake reads; send OBJ, glTF or GLB, or a .zip of an "
-                            "OBJ or glTF with its materials and textures", field=role)
+        raise InvalidUpload(f"{role}: {name!r} is not a file meshbake reads; send OBJ, glTF, GLB, FBX or USD (.usd, "
+                            ".usda, .usdc, .usdz), or a .zip of one with its materials, textures or layers",
+                            field=role)
     folder = scratch / role
     folder.mkdir(parents=True)
     raw = folder / ("upload.zip" if suffix == ".zip" else f"{role}{suffix}")
@@ -86,9 +92,18 @@ def receive(role: str, filename: str | None, src: BinaryIO, scratch: Path, *, bu
         item.archive, item.member = True, member.as_posix()
     else:
         mesh_path = raw
-    info = inspect_mesh(role, mesh_path)
-    item.format, item.triangles, item.warnings = info.format, info.triangles, info.warnings
-    if role == "low" and not info.has_uvs:
+    low = role == "low"
+    try:
+        info = inspect_mesh(role, mesh_path, max_triangles=max_triangles, uv_set=uv_set if low else None,
+                            require_uvs=low and not both_sides, parts=parts,
+                            shown_root=folder / "files" if item.archive else folder)
+    except MeshError as exc:
+        if both_sides and uv_set is not None and "no UV set" in exc.detail:  # the loaders read uv_set in every part
+            raise MeshError(f"{exc.detail}; in one file holding both sides every part needs the UV set uv_set "
+                            "names: upload the high mesh as high, or leave uv_set out", field=role) from None
+        raise
+    item.format, item.triangles, item.warnings, item.parts = info.format, info.triangles, info.warnings, info.parts
+    if low and not both_sides and not info.has_uvs:
         raise MeshError(f"low: {name} has no UVs; the maps are baked into the low mesh's UV layout", field="low")
     if info.triangles > max_triangles:
         raise LimitExceeded(f"{role}: {name} has {info.triangles:,} triangles, over the limit of {max_triangles:,} "

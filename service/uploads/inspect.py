@@ -1,6 +1,9 @@
 """A quick look at a mesh file at submission time: its format, its triangle count (for the limit), whether it has
 UVs, and whether the files it refers to came with it. The bake's loader (baker.io) reads it in full later; this
-only refuses what can be told cheaply, with a message that says what is wrong."""
+only refuses what can be told cheaply, with a message that says what is wrong.
+
+FBX and USD have no cheap look: they are read by their loaders in a child process (quicklook.py), as are OBJ and
+glTF files whose part names are needed (match: name), once their cheap look has passed."""
 from __future__ import annotations
 
 import json
@@ -52,10 +55,12 @@ def escape(folder: Path, ref: str) -> str | None:
 
 @dataclass
 class MeshInfo:
-    format: str  # obj | gltf | glb
+    format: str  # obj | gltf | glb | fbx | usd | usda | usdc | usdz (the extension: how the worker names the file)
     triangles: int
     has_uvs: bool
     warnings: list[str] = field(default_factory=list)
+    uv_missing: int = 0  # triangles without UVs, where the loader read the file
+    parts: list[dict] | None = None  # [{name, triangles, uv_missing}] where asked for
 
 
 def _is_binary(head: bytes) -> bool:
@@ -231,10 +236,30 @@ def _instances(role: str, path: Path, doc: dict, n_meshes: int) -> dict:
     return times
 
 
-def inspect_mesh(role: str, path: Path) -> MeshInfo:
+def inspect_mesh(role: str, path: Path, *, max_triangles: int | None = None, uv_set=None, require_uvs: bool = False,
+                 parts: bool = False, shown_root: Path | None = None) -> MeshInfo:
+    """parts: read the part names too (by the loader, in a child). uv_set, require_uvs: as the bake loads it.
+    max_triangles: where the loaders of FBX and USD stop reading (their triangles are only known by reading)."""
+    from . import quicklook
+
     suffix = path.suffix.lower()
     if suffix == ".obj":
-        return inspect_obj(role, path)
-    if suffix in (".gltf", ".glb"):
-        return inspect_gltf(role, path)
-    raise MeshError(f"{role}: {path.name} is not a mesh format meshbake reads (OBJ, glTF, GLB)", field=role)
+        info = inspect_obj(role, path)
+    elif suffix in (".gltf", ".glb"):
+        info = inspect_gltf(role, path)
+    elif suffix in quicklook.SCENE_EXTENSIONS:
+        info = None
+    else:
+        raise MeshError(f"{role}: {path.name} is not a mesh format meshbake reads (OBJ, glTF, GLB, FBX, USD)",
+                        field=role)
+    if info is not None and (not parts or (max_triangles is not None and info.triangles > max_triangles)
+                             or (require_uvs and not info.has_uvs)):
+        return info  # refused by the caller as it is (over the limit, no UVs) without reading it
+    limit = max_triangles if max_triangles is not None else quicklook.DEFAULT_MAX_TRIANGLES
+    found = quicklook.read(role, path, max_triangles=limit, uv_set=uv_set, require_uvs=require_uvs, parts=parts,
+                           shown_root=shown_root)
+    if info is None:
+        return MeshInfo(found["format"], found["triangles"], found["has_uvs"], found["warnings"],
+                        found["uv_missing"], found.get("parts"))
+    info.parts, info.uv_missing = found.get("parts"), found["uv_missing"]
+    return info

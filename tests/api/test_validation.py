@@ -36,7 +36,9 @@ def _grid_obj(n: int) -> bytes:
 @pytest.mark.parametrize("high, needles", [
     (("high.obj", b"\x89PNG\r\n\x1a\n\x00\x00binary"), ["high", "not an OBJ file"]),
     (("high.obj", b"v 0 0 0\nv 1 0 0\n"), ["high", "no faces"]),
-    (("high.fbx", b"Kaydara FBX Binary"), ["high", "not a file meshbake reads"]),
+    (("high.fbx", b"Kaydara FBX Binary"), ["high", "cannot read FBX"]),  # read since FBX is taken in
+    (("high.usda", b"#usda 1.0\ndef Mesh"), ["high", "cannot read USD"]),
+    (("high.blend", b"BLENDER-v300"), ["high", "not a file meshbake reads", "FBX or USD"]),
     (("high.gltf", b'{"asset": {"version": "2.0"}, "buffers": [{"uri": "x.bin"}], "meshes": []}'),
      ["high", "no triangles"]),
     (("high.glb", b"glTF\x02\x00\x00\x00"), ["high", "truncated GLB"]),

@@ -140,7 +140,7 @@ def test_receive_checks_kind_uvs_triangles_and_bytes(tmp_path, meshes):
     assert (item.format, item.triangles, item.size) == ("obj", 1664, (spot / "spot_low.obj").stat().st_size)
     assert item.key == f"sha256/{item.sha256[:2]}/{item.sha256}"
     with pytest.raises(InvalidUpload, match="not a file meshbake reads"):
-        receive("low", "model.fbx", io.BytesIO(b"x"), tmp_path / "b", **kw)
+        receive("low", "model.blend", io.BytesIO(b"x"), tmp_path / "b", **kw)
     with pytest.raises(MeshError, match="has no UVs"):
         receive("low", "tri.obj", io.BytesIO(b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"), tmp_path / "c", **kw)
     with open(spot / "spot_high.obj", "rb") as f, pytest.raises(LimitExceeded, match="MESHBAKE_MAX_TRIANGLES"):
