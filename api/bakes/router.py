@@ -33,8 +33,11 @@ SSE_KEEPALIVE = 15.0
              responses=responses(413, 422, 429))
 def create_bake(
     response: Response, svc: Svc, owner: Owner,
-    low: Annotated[UploadFile, File(description="Low-poly mesh: OBJ, glTF, GLB, or a .zip of one with its files.")],
-    high: Annotated[UploadFile, File(description="High-poly mesh: OBJ, glTF, GLB, or a .zip of one with its files.")],
+    low: Annotated[UploadFile, File(description="Low-poly mesh: OBJ, glTF, GLB, FBX, USD (.usd, .usda, .usdc, "
+                                                ".usdz), or a .zip of one with its files.")],
+    high: Annotated[UploadFile | None, File(description="High-poly mesh, in the same formats. Required, except with "
+                                                        "settings match: name, where a low file that holds the "
+                                                        "<name>_high parts too serves as both.")] = None,
     cage: Annotated[UploadFile | None, File(description="Optional cage mesh.")] = None,
     settings: Annotated[str | None, Form(description=SETTINGS_DESCRIPTION)] = None,
     idempotency_key: Annotated[str | None, Header(alias="Idempotency-Key",
@@ -43,9 +46,7 @@ def create_bake(
     if idempotency_key is not None and not _IDEMPOTENCY_KEY.match(idempotency_key):
         raise InvalidRequest("Idempotency-Key must be 1 to 255 visible ASCII characters", field="Idempotency-Key")
     bake_settings, options = parse_settings(settings)
-    files = {"low": (low.filename, low.file), "high": (high.filename, high.file)}
-    if cage is not None:
-        files["cage"] = (cage.filename, cage.file)
+    files = {role: (f.filename, f.file) for role, f in (("low", low), ("high", high), ("cage", cage)) if f is not None}
     result = jobs.submit(svc, owner=owner, settings=bake_settings,
                          webhook_url=str(options.webhook_url) if options.webhook_url else None,
                          files=files, idempotency_key=idempotency_key)

@@ -15,6 +15,7 @@ from baker.settings import BakeSettings
 
 from ..errors import Conflict, Gone, IdempotencyMismatch, InvalidRequest, NotFound, TooManyQueued
 from ..limits import check_settings
+from ..uploads.groups import check_names, split_sides
 from ..uploads.ingest import ROLES, receive, store
 from .models import Job, JobEvent
 from .store import IdempotencyConflict, JobRunning
@@ -56,9 +57,13 @@ def submit(svc, *, owner: str, settings: BakeSettings, webhook_url: str | None,
            files: dict[str, tuple[str | None, BinaryIO]], idempotency_key: str | None = None) -> Submitted:
     config = svc.config
     check_settings(settings, config)
-    for role in ("low", "high"):
-        if role not in files:
-            raise InvalidRequest(f"{role} is required: a mesh file", field=role)
+    if "low" not in files:
+        raise InvalidRequest("low is required: a mesh file", field="low")
+    grouped = settings.match == "name"
+    if "high" not in files and not grouped:
+        raise InvalidRequest("high is required: a mesh file (or, with match: name, a low file that holds the "
+                             "<name>_high parts too)", field="high")
+    both_sides = "high" not in files  # the low file's _high parts are the high mesh (worker: one_file.py)
     scratch = svc.scratch_dir()
     try:
         received, budget = {}, config.max_upload_bytes
@@ -67,9 +72,12 @@ def submit(svc, *, owner: str, settings: BakeSettings, webhook_url: str | None,
                 filename, src = files[role]
                 item, path = receive(role, filename, src, scratch, budget=budget,
                                      upload_limit=config.max_upload_bytes, zip_limits=svc.zip_limits,
-                                     max_triangles=config.max_triangles)
+                                     max_triangles=config.max_triangles, uv_set=settings.uv_set,
+                                     parts=grouped and role != "cage", both_sides=both_sides)
                 budget -= item.size
                 received[role] = (item, path)
+        if grouped:
+            _check_groups(settings, received)
         hashes = {role: (received[role][0].sha256 if role in received else None) for role in ROLES}
         fingerprint = _fingerprint(hashes, settings, webhook_url)
 
@@ -103,6 +111,17 @@ def submit(svc, *, owner: str, settings: BakeSettings, webhook_url: str | None,
         return Submitted(job, False)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _check_groups(settings: BakeSettings, received: dict) -> None:
+    """match: name: the part names are matched now, as the bake will match them (one file, or low and high)."""
+    low = received["low"][0]
+    if "high" in received:
+        high = received["high"][0]
+        check_names(settings, f"low: {low.filename}", low.parts, f"high: {high.filename}", high.parts)
+    else:
+        low_parts, high_parts = split_sides(low.filename, low.parts)
+        check_names(settings, f"low: {low.filename}", low_parts, f"low: {low.filename}", high_parts)
 
 
 def _replay(earlier: Job, fingerprint: str, key: str) -> Submitted:

@@ -197,8 +197,14 @@ def run_job(spec: WorkerSpec, store, storage, zip_limits, job, shutdown, hook, p
         outdir = workdir / "out"
         outdir.mkdir(parents=True, exist_ok=True)
         t0 = time.monotonic()
-        report, outputs = pipeline.bake_files(paths["low"], paths["high"], outdir, settings, cage=paths.get("cage"),
-                                              progress=progress, cancel=cancel)
+        if "high" in paths:
+            report, outputs = pipeline.bake_files(paths["low"], paths["high"], outdir, settings,
+                                                  cage=paths.get("cage"), progress=progress, cancel=cancel)
+        else:  # one file holds both sides (match: name)
+            from .one_file import bake_one_file
+
+            report, outputs = bake_one_file(pipeline, paths["low"], outdir, settings, cage=paths.get("cage"),
+                                            progress=progress, cancel=cancel)
         seconds = time.monotonic() - t0
     except Canceled:
         if shutdown.is_set() and not store.should_stop(job.id, spec.worker_id):
