@@ -435,9 +435,88 @@ def image_cases(c: Corpus):
           settings=bake)
 
 
+def fbx_cases(c: Corpus):
+    from tests.scenes import fbx_text, grid
+
+    p, tri = grid(2)
+    good = fbx_text({"board": (p, tri, p[tri][..., :2])}, [("board", "board")])
+    c.add("fbx", "fbx-binary-junk", "fbx", b"Kaydara FBX Binary  \x00\x1a\x00" + bytes(rng(20).integers(0, 256, 2000,
+          dtype=np.uint8)), expect("refuse", "cannot read FBX"), expect("refuse", "cannot read FBX"))
+    c.add("fbx", "fbx-words", "fbx", b"not an fbx at all, just words\n", expect("refuse", "cannot read FBX"),
+          expect("refuse", "cannot read FBX"))
+    blender = (HERE.parents[0] / "baker" / "fbx" / "spot_low.fbx").read_bytes()
+    for k, cut in enumerate((27, 1_000, 20_000)):
+        c.add("fbx", f"fbx-blender-truncated-{k}", "fbx", blender[:cut], expect("refuse"), expect("refuse"))
+    for k, cut in enumerate((60, len(good) // 2, len(good) - 3)):
+        c.add("fbx", f"fbx-ascii-truncated-{k}", "fbx", good[:cut], ANY, ANY)
+    for k in range(4):
+        c.add("fbx", f"fbx-ascii-bitflip-{k}", "fbx", flips(good, 400 + k, 1 + k), ANY, ANY)
+    c.add("fbx", "fbx-index-out-of-range", "fbx", good.replace(b"a: 0,1,-5", b"a: 0,99,-5", 1),
+          expect("refuse", "cannot read FBX"), expect("refuse", "cannot read FBX"))
+    c.add("fbx", "fbx-count-huge", "fbx", good.replace(f"Vertices: *{p.size}".encode(), b"Vertices: *999999999", 1),
+          ANY, ANY, note="ufbx reads the values, not the count")
+    c.add("fbx", "fbx-no-model", "fbx", good[: good.index(b"    Model:")] + b"}\nConnections:  {\n}\n",
+          expect("refuse", "no visible meshes"), expect("refuse", "no visible meshes"))
+    c.add("fbx", "fbx-no-uvs-low", "fbx", fbx_text({"board": (p, tri, None)}, [("board", "board")]),
+          expect("refuse", "no UV"), expect("refuse", "no UV"), role="low")
+    tile, tiles = grid(6)  # 72 triangles, drawn by 125 models: 9,000
+    c.add("fbx", "fbx-instanced-9000", "fbx", fbx_text({"t": (tile, tiles, None)}, [(f"t{i}", "t") for i in range(125)]),
+          ANY, expect("refuse", "MESHBAKE_MAX_TRIANGLES"), note="one geometry, 125 instances")
+
+
+USD_TRI = (b'def Mesh "m" {\n  point3f[] points = [(0,0,0), (1,0,0), (0,1,0)]\n  int[] faceVertexCounts = [3]\n'
+           b"  int[] faceVertexIndices = [0, 1, 2]\n}\n")
+
+
+def usd_cases(c: Corpus):
+    from tests.scenes import grid, usda_instanced, usdz_bytes
+
+    head = b"#usda 1.0\n"
+    c.add("usd", "usda-unclosed", "usda", head + USD_TRI[:-3], expect("refuse", "cannot read USD"),
+          expect("refuse", "cannot read USD"))
+    c.add("usd", "usda-no-meshes", "usda", head + b'def Xform "empty" {}\n', expect("refuse", "no meshes"),
+          expect("refuse", "no meshes"))
+    c.add("usd", "usda-index-out-of-range", "usda", head + USD_TRI.replace(b"0, 1, 2", b"0, 1, 7"),
+          expect("refuse", "point that does not exist"), expect("refuse", "point that does not exist"))
+    c.add("usd", "usda-counts-mismatch", "usda", head + USD_TRI.replace(b"= [3]", b"= [4]"),
+          expect("refuse", "faceVertexCounts add up"), expect("refuse", "faceVertexCounts add up"))
+    c.add("usd", "usda-nan-points", "usda", head + USD_TRI.replace(b"(1,0,0)", b"(nan,0,inf)"),
+          expect("refuse", "nan or infinite"), expect("refuse", "nan or infinite"))
+    c.add("usd", "usda-low-no-uvs", "usda", head + USD_TRI, expect("refuse", "no UV"), expect("refuse", "no UV"),
+          role="low")
+    c.add("usd", "usdc-junk", "usdc", b"PXR-USDC" + bytes(rng(21).integers(0, 256, 2000, dtype=np.uint8)),
+          expect("refuse", "cannot read USD"), expect("refuse", "cannot read USD"))
+    c.add("usd", "usdz-junk", "usdz", b"PK\x03\x04" + bytes(rng(22).integers(0, 256, 500, dtype=np.uint8)),
+          expect("refuse", "cannot read USD"), expect("refuse", "cannot read USD"))
+    for k, path in enumerate(ESCAPES):
+        c.add("usd-escape", f"usda-sublayer-escape-{k}", "usda",
+              head + b"(\n  subLayers = [@" + path.encode() + b".usda@]\n)\n" + USD_TRI, ANY,
+              expect("refuse", "is not read"), note=path)
+    arcs = {"reference": b'def "r" (references = @/etc/evil.usda@</m>) {}\n',
+            "payload": b'def "r" (payload = @../../evil.usda@</m>) {}\n',
+            "variant": b'def "v" (variantSets = "s"\n  variants = { string s = "one" }) {\n  variantSet "s" = {\n'
+                       b'    "one" (references = @/etc/evil.usda@) {}\n  }\n}\n',
+            "clip": b'def "c" (clips = { dictionary default = { asset[] assetPaths = [@/etc/evil.usda@]\n'
+                    b'  string primPath = "/m"\n  double2[] active = [(0, 0)] } }) {}\n'}
+    for kind, text in arcs.items():
+        c.add("usd-escape", f"usda-{kind}-escape", "usda", head + USD_TRI + text, ANY, expect("refuse", "is not read"))
+    c.add("usd-escape", "usdz-layer-escape", "usdz",
+          usdz_bytes({"root.usda": head + b"(\n  subLayers = [@../../evil.usda@]\n)\n" + USD_TRI}), ANY,
+          expect("refuse", "is not read"))
+    c.add("usd", "usdz-nested-layers", "usdz",
+          usdz_bytes({"root.usda": head + b'def "a" (references = @./geo.usda@</m>) {}\n', "geo.usda": head + USD_TRI}),
+          ANY, ANY, note="a layer inside the package: read")
+    c.add("usd", "usda-reference-cycle", "usda",
+          head + b'def "a" (references = </b>) {}\ndef "b" (references = </a>) {}\n' + USD_TRI, ANY, ANY)
+    tile, tiles = grid(8)  # 128 triangles, drawn 2^7 times: 16,384
+    c.add("usd", "usda-instanced-16384", "usda", usda_instanced(tile, tiles, 7), ANY,
+          expect("refuse", "MESHBAKE_MAX_TRIANGLES"), note="nested instanceable references")
+
+
 def build() -> Corpus:
     c = Corpus()
-    for part in (obj_cases, geometry_cases, gltf_cases, glb_cases, uri_cases, data_uri_cases, zip_cases, image_cases):
+    for part in (obj_cases, geometry_cases, gltf_cases, glb_cases, uri_cases, data_uri_cases, zip_cases, image_cases,
+                 fbx_cases, usd_cases):
         part(c)
     return c
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 import io
 import json
 import shutil
+import tempfile
 import zipfile
 from contextlib import redirect_stderr
 from pathlib import Path
@@ -73,7 +74,7 @@ def decode_textures(mesh):
 
 
 @pytest.mark.parametrize("case, data", ALL, ids=IDS)
-def test_loader(case, data, tmp_path):
+def test_loader(case, data, tmp_path, monkeypatch):
     want = case["loader"]
     if want["expect"] == "skip":
         pytest.skip(case.get("note", "not for the loader"))
@@ -81,6 +82,7 @@ def test_loader(case, data, tmp_path):
 
     folder = tmp_path / "case"
     folder.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(folder))  # the FBX reader's scratch folder counts as inside
     outcome, text = "loaded", ""
     with FileAudit() as audit, no_hang(60):
         try:
