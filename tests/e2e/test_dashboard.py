@@ -76,7 +76,9 @@ def test_the_form_shows_every_setting_with_its_name_description_and_default(dash
     # The artists' names for the main ones, and their defaults as the schema has them.
     labels = {"size": "Output size", "front": "Max frontal distance", "back": "Max rear distance",
               "samples": "Samples", "padding": "Padding", "format": "File format", "green": "Green channel",
-              "space": "Normal map space", "maps": "Maps", "preset": "Target engine"}
+              "space": "Normal map space", "maps": "Maps", "preset": "Target engine",
+              "match": "Bake groups", "unmatched_high": "High parts named after no low part", "uv_set": "UV set",
+              "tiles": "UDIM tiles"}
     for name, label in labels.items():
         assert label in page.locator(f".field[data-field={name}]").inner_text()
     assert page.locator("[data-field=size] select").input_value() == "1024"

@@ -4,7 +4,9 @@ import { zip, type AsyncZippable } from "fflate";
 
 export interface Picked { file: File; path: string }
 
-export const MESH_EXTENSIONS = [".obj", ".gltf", ".glb"];
+export const MESH_EXTENSIONS = [".obj", ".gltf", ".glb", ".fbx", ".usd", ".usda", ".usdc", ".usdz"];
+/** What the 3D view can show of an upload (three.js reads these; FBX and USD are baked, not shown). */
+export const VIEWABLE_FORMATS = ["obj", "gltf", "glb"];
 const STORED = /\.(png|jpe?g|webp|exr|zip|glb|ktx2?|basis|tga|tiff?)$/i;  // compressed already: store, don't deflate
 
 export function extension(name: string): string {

@@ -188,7 +188,7 @@ export class JobList {
 
   private row(job: Bake): HTMLElement {
     const low = job.inputs.low?.filename ?? "?";
-    const high = job.inputs.high?.filename ?? "?";
+    const high = job.inputs.high?.filename ?? (job.inputs.low ? "its own _high parts" : "?");  // one file, both sides
     const maps = (job.settings.maps as string[] | undefined)?.join(", ") ?? "";
     return h("tr", { "data-job": job.id, "data-status": job.status },
       this.statusCell(job),

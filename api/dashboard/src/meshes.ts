@@ -1,11 +1,13 @@
 // Loading the bake's meshes into three.js: low_baked.glb (the low mesh with its exact tangents and the normal map
-// bound), or an uploaded input as it was sent (OBJ, glTF, GLB, or a .zip of one with its files).
+// bound), or an uploaded input as it was sent (OBJ, glTF, GLB, or a .zip of one with its files; FBX and USD are
+// baked, not shown).
 import * as THREE from "three";
 import { GLTFLoader } from "three/addons/loaders/GLTFLoader.js";
 import { MTLLoader } from "three/addons/loaders/MTLLoader.js";
 import { OBJLoader } from "three/addons/loaders/OBJLoader.js";
 import { unzipSync } from "fflate";
 import type { InputFile } from "./api";
+import { VIEWABLE_FORMATS } from "./files";
 
 export interface Loaded {
   root: THREE.Object3D;
@@ -31,6 +33,9 @@ export async function loadInput(spec: InputFile, blob: Blob): Promise<Loaded> {
   }
   const data = files[meshPath];
   if (!data) throw new Error(`${meshPath} is not in ${spec.filename}`);
+  if (!VIEWABLE_FORMATS.includes(spec.format)) {
+    throw new Error(`the view shows OBJ, glTF and GLB files; ${spec.filename} is ${spec.format.toUpperCase()}`);
+  }
   const folder = meshPath.includes("/") ? meshPath.slice(0, meshPath.lastIndexOf("/") + 1) : "";
   const urls: string[] = [];
   const manager = new THREE.LoadingManager();

@@ -20,7 +20,7 @@ export interface FieldSchema {
 
 /** Artist-facing label and, for choices, the label of each value. */
 export const LABELS: Record<string, { label: string; choices?: Record<string, string>; unit?: string;
-  auto?: string }> = {
+  auto?: string; help?: string }> = {
   preset: { label: "Target engine", auto: "none (green up)", choices: { unreal: "Unreal", unity: "Unity", blender: "Blender", gltf: "glTF" } },
   size: { label: "Output size", unit: "px" },
   maps: { label: "Maps" },
@@ -44,8 +44,17 @@ export const LABELS: Record<string, { label: string; choices?: Record<string, st
   ao_distance: { label: "AO max distance", auto: "unlimited" },
   seed: { label: "Random seed" },
   height_range: { label: "Height range", auto: "auto: max(front, back)" },
-  uv_set: { label: "UV set" },
-  tiles: { label: "UDIM tiles" },
+  match: { label: "Bake groups (match by mesh name)",
+    choices: { off: "Off: every low part sees the whole high mesh", name: "By name: <name>_low from <name>_high" },
+    help: "As Substance’s “match by mesh name” and Marmoset’s bake groups: parts that touch stop baking into each "
+      + "other, with no exploding. One file may hold both sides: leave the high-poly mesh empty." },
+  unmatched_high: { label: "High parts named after no low part",
+    choices: { all: "Bake them onto every low part", refuse: "Refuse the bake" },
+    help: "Only with bake groups by name: a high part such as “bolts” (no _high) goes everywhere, or stops the bake." },
+  uv_set: { label: "UV set (FBX, USD)", auto: "the first UV set (in USD, primvars:st)",
+    help: "Type the UV set’s name as your DCC shows it (map1, UVMap, st) or its number, 0 for the first." },
+  tiles: { label: "UDIM tiles", auto: "none: one image over UV 0 to 1",
+    help: "Type auto for every tile the UVs use, or the tiles: 1001,1002. Each map is written per tile." },
 };
 
 /** The fields the form shows first; every other field of the schema goes under "More settings". */

@@ -9,7 +9,9 @@ import {
 
 const ROLES = [
   { role: "low", title: "Low-poly mesh", required: true, help: "Its UVs get the maps." },
-  { role: "high", title: "High-poly mesh", required: true, help: "The detail the rays find." },
+  { role: "high", title: "High-poly mesh", required: true,
+    help: "The detail the rays find. With bake groups by name, leave it empty when the low file holds the "
+      + "<name>_high parts too." },
   { role: "cage", title: "Cage", required: false, help: "Limits the rays instead of the distances." },
 ] as const;
 /** The settings the form starts from: the last ones submitted, or a bake's ("Use these settings"). */
@@ -46,9 +48,9 @@ export class SubmitForm {
       onsubmit: (e: Event) => { e.preventDefault(); void this.submit(); } },
       h("h2", { id: "new-bake-title" }, "New bake"),
       h("div", { class: "drops" }, ROLES.map((r) => this.dropZone(r.role, r.title, r.required, r.help)),
-        h("p", { class: "help", id: "drops-help" }, "Each takes an OBJ, glTF or GLB, or a .zip of one with its ",
-          "materials and textures. Drop or choose several files for one mesh (OBJ + MTL + textures) and they are ",
-          "zipped for you.")),
+        h("p", { class: "help", id: "drops-help" }, "Each takes an OBJ, glTF, GLB, FBX or USD (.usd, .usda, .usdc, ",
+          ".usdz), or a .zip of one with its materials and textures. Drop or choose several files for one mesh ",
+          "(OBJ + MTL + textures) and they are zipped for you.")),
       h("div", { class: "fields" }, main),
       h("details", { class: "more" }, h("summary", null, "More settings"), h("div", { class: "fields" }, more)),
       this.formError,
@@ -117,6 +119,7 @@ export class SubmitForm {
     const error = h("p", { class: "field-error", id: errorId, hidden: true });
     // The schema's description, and the default unless the description gives it already.
     const help = h("p", { class: "help", id: helpId }, field.description, " ",
+      info.help ? h("span", { class: "artist-help" }, info.help, " ") : null,
       /Default:/.test(field.description) ? null : h("span", { class: "default" }, `Default: ${describeDefault(field)}.`));
     const label = (forId: string | null) => forId
       ? h("label", { for: forId }, info.label, " ", h("code", null, field.name))
@@ -316,8 +319,10 @@ export class SubmitForm {
   async submit(): Promise<void> {
     this.clearErrors();
     let missing = false;
+    // With bake groups by name, one low file may hold the high parts too: the API says if it does not.
+    const oneFile = this.controls.get("match")?.read() === "name";
     for (const r of ROLES) {
-      if (r.required && this.picked[r.role].length === 0) {
+      if (r.required && this.picked[r.role].length === 0 && !(r.role === "high" && oneFile)) {
         this.showError(r.role, `Choose the ${r.title.toLowerCase()}.`);
         if (!missing) this.dropInputs[r.role].focus();
         missing = true;

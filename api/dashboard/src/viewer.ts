@@ -4,6 +4,7 @@ import * as THREE from "three";
 import { OrbitControls } from "three/addons/controls/OrbitControls.js";
 import { ApiError, type Bake, getBlob } from "./api";
 import { h } from "./dom";
+import { VIEWABLE_FORMATS } from "./files";
 import { count } from "./format";
 import { loadGlb, loadInput, type Loaded } from "./meshes";
 
@@ -263,13 +264,17 @@ export class Viewer {
     const hasMiss = this.textures.has("miss");
     const highTris = this.job.inputs.high?.triangles ?? 0;
     const tooHeavy = highTris > MAX_HIGH_TRIANGLES;
+    // One file held both sides (no high upload), or the high mesh is a format the view does not read
+    const unseen = !this.job.inputs.high ? "The high parts came in the low file: there is no high mesh to show apart"
+      : !VIEWABLE_FORMATS.includes(this.job.inputs.high.format)
+        ? `The view shows OBJ, glTF and GLB; the high mesh is ${this.job.inputs.high.format.toUpperCase()}` : "";
     groups.push(h("fieldset", { class: "tool-group" }, h("legend", null, "Show"),
       check("Miss mask", false, (on) => { this.miss = on; this.apply(); }, { disabled: !hasMiss, name: "miss",
         title: hasMiss ? "Texels where no ray found the high mesh, in red"
           : "Bake with the “miss” map to see where rays found nothing" }),
-      check("High-poly beside", false, (on) => void this.toggleHigh(on), { disabled: tooHeavy, name: "high",
-        title: tooHeavy ? `The high mesh has ${count(highTris)} triangles, too many to show in a browser`
-          : `The uploaded high mesh (${count(highTris)} triangles), beside the low one` }),
+      check("High-poly beside", false, (on) => void this.toggleHigh(on), { disabled: tooHeavy || Boolean(unseen),
+        name: "high", title: unseen || (tooHeavy ? `The high mesh has ${count(highTris)} triangles, too many to show `
+          + "in a browser" : `The uploaded high mesh (${count(highTris)} triangles), beside the low one`) }),
       hasMiss ? null : h("span", { class: "muted small" }, "Miss mask: add the “miss” map to the bake.")));
 
     const select = h("select", { id: `show-map-${this.job.id}`, onchange: () => { this.showMap = select.value; this.apply(); } },
