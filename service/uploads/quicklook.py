@@ -92,9 +92,10 @@ def _shown(text: str, path: Path, root: Path) -> str:
 
 
 # ------------------------------------------------------------------------------------------------ the child
-def _escapes(path: Path) -> str | None:
-    """Why a USD file's layers are not read (one names a path outside the upload's folder), or None. Only the
-    layers inside the folder are opened, one at a time, never composed."""
+def _escapes(path: Path, warnings: list[str]) -> str | None:
+    """Why a USD file's layers are not read (one names a path outside the upload's folder), or None; a layer named
+    inside the folder but not uploaded is a warning (USD composes the stage without it). Only the layers inside the
+    folder are opened, one at a time, never composed."""
     from pxr import Sdf, Tf, UsdUtils
 
     from .inspect import escape
@@ -126,7 +127,12 @@ def _escapes(path: Path) -> str | None:
             if why is not None:
                 return (f"{path.name}: the stage names the layer {ref[:120]!r}, which is not read: {why}; send the "
                         "stage and its layers as one .usdz (or a .zip) with paths inside it")
-            todo.append(layer.ComputeAbsolutePath(ref))
+            target = layer.ComputeAbsolutePath(ref)
+            if "[" not in target and not Path(target).is_file():  # (inside a .usdz, FindOrOpen answers)
+                warnings.append(f"{path.name}: the layer {ref[:120]!r} was not uploaded; the stage is baked without "
+                                "it (send the stage and its layers as one .usdz)")
+                continue
+            todo.append(target)
     return None
 
 
@@ -146,9 +152,10 @@ def _look(args: dict) -> dict:
     from .groups import missing_uvs
 
     path, limit = Path(args["path"]), int(args["max_triangles"])
+    layer_warnings: list[str] = []
     if path.suffix.lower() in USD_EXTENSIONS:
         try:
-            why = _escapes(path)
+            why = _escapes(path, layer_warnings)
         except ImportError:
             why = None  # no usd-core: load_mesh names the extra
         if why is not None:
@@ -163,7 +170,7 @@ def _look(args: dict) -> dict:
     missing = missing_uvs(mesh)
     result = {"format": path.suffix.lower().lstrip("."), "triangles": mesh.triangle_count + dropped,
               "has_uvs": mesh.corner_uvs is not None, "uv_missing": int(missing.sum()),
-              "warnings": [str(w) for w in stats.get("warnings", [])][:20]}
+              "warnings": [f"{args['role']}: {w}" for w in [*layer_warnings, *stats.get("warnings", [])]][:20]}
     if args["parts"]:
         counts = np.bincount(mesh.mesh_ids, minlength=len(mesh.mesh_names))
         unmapped = np.bincount(mesh.mesh_ids[missing], minlength=len(mesh.mesh_names))

@@ -84,7 +84,14 @@ def test_a_layer_inside_that_names_one_outside_is_refused_too(tmp_path):
     with pytest.raises(MeshError, match="'/etc/x.usda', which is not read"):
         inspect_mesh("high", up / "main.usda", max_triangles=10)
     (up / "sub.usda").write_bytes(TRI)
-    assert inspect_mesh("high", up / "main.usda", max_triangles=10).triangles == 1
+    info = inspect_mesh("high", up / "main.usda", max_triangles=10)
+    assert info.triangles == 1 and info.warnings == []
+    # a layer named inside the upload but not sent: USD composes without it, and the upload says so
+    (up / "main.usda").write_bytes(b"#usda 1.0\n(\n  subLayers = [@./sub.usda@, @./more/geo.usda@]\n)\n")
+    info = inspect_mesh("high", up / "main.usda", max_triangles=10)
+    assert info.triangles == 1
+    assert info.warnings == ["high: main.usda: the layer './more/geo.usda' was not uploaded; the stage is baked "
+                             "without it (send the stage and its layers as one .usdz)"], info.warnings
 
 
 def test_a_crashing_reader_is_a_mesh_error_and_no_child_is_left(tmp_path, monkeypatch):
