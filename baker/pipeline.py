@@ -232,6 +232,12 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
     missed = np.zeros((height, width), np.bool_)
     report_maps: dict = {}
 
+    # One buffer and one value array serve every band: fresh pages cost the kernel a page fault and a zeroing
+    # each (measured at about 1 GB/s here), refilling them in place far less.
+    most = max((min(height, r1 + halo) - max(0, r0 - halo)) * width for r0, r1 in bands)
+    band_buffer, band_coverage = new_buffer(most, len(aux))
+    value_store = np.empty((0, channels), np.float32)
+
     def keep(name: str, band_image: np.ndarray, r0: int, r1: int, a: int) -> None:
         if sink is not None and sink.wants(name):
             with prof.stage("EncodeBands", 1):
@@ -249,7 +255,9 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
             with prof.stage("FragmentTriangle", low.triangle_count):
                 frags = fragment(low.corner_uvs, width, height, sub, (a, b))
             fragments_total += len(frags)
-            values = np.empty((len(frags), channels), np.float32)
+            if len(value_store) < len(frags):
+                value_store = np.empty((int(len(frags) * 1.1) + 1, channels), np.float32)
+            values = value_store[:len(frags)]
             for start in range(0, len(frags), CHUNK):
                 check_cancel()
                 part = _slice(frags, start, start + CHUNK)
@@ -264,8 +272,7 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
                         hit_tri, hit_bary, hit_dist, hit_kind = cast_grouped(
                             plan, group_grids, settings.rays, part, low_corners, low_normals, cage_corners, front,
                             back, settings.ignore_backfaces, high_corners)
-                own = (part.texel >= r0 * width) & (part.texel < r1 * width)  # halo rows count in their own band
-                tally.add(own, hit_kind[own], hit_dist[own])
+                tally.add(part.texel, r0 * width, r1 * width, hit_kind, hit_dist)
                 with prof.stage("ShadeNormals", len(part)):
                     shade_normals(hit_tri, hit_bary, part, high_normals, low_normals, tangents, signs,
                                   settings.space, settings.bitangent == "per-vertex", settings.green_up,
@@ -277,7 +284,10 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
                         spec.sampler(ctx, part, hits_part, values[start:start + CHUNK, c:c + 3])
                 done = (band_index + (start + len(part)) / max(len(frags), 1)) / len(bands)
                 report_progress("raycast", 0.05 + 0.8 * done)
-            buffer, coverage = new_buffer((b - a) * width, len(aux))
+            buffer, coverage = band_buffer[:(b - a) * width], band_coverage[:(b - a) * width]
+            if band_index > 0:
+                buffer.fill(0.0)
+                coverage.fill(0.0)
             with prof.stage("Accumulate", len(frags)):
                 accumulate(frags, values, buffer, coverage, first_texel=a * width)
             del frags, values
@@ -299,7 +309,6 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
                 with prof.stage("FilterUncastPixels", 1):
                     image = _pad(image, band_covered, settings)
                 keep(spec.name, image, r0, r1, a)
-            del buffer, coverage
             check_cancel()
     report_progress("fill", 0.9)
     if settings.fill:
@@ -355,18 +364,18 @@ class RayTally:
         self.histogram = np.zeros(self.BINS, np.int64)
         self.largest = 0.0
 
-    def add(self, valid: np.ndarray, kind: np.ndarray, distance: np.ndarray) -> None:
-        self.cast += int(np.count_nonzero(valid))
-        ray_hit = kind == 1
-        d = distance[ray_hit]
-        self.front_hits += int(np.count_nonzero(d > 0))
-        self.back_hits += int(np.count_nonzero(d <= 0))
-        self.fallback += int(np.count_nonzero(kind == 2))
-        if len(d):
-            self.largest = max(self.largest, float(np.abs(d).max()))
-            span = self.front + self.back
-            index = np.clip(((d + self.back) * (self.BINS / span)).astype(np.int64), 0, self.BINS - 1)
-            self.histogram += np.bincount(index, minlength=self.BINS)
+    def add(self, texel: np.ndarray, lo: int, hi: int, kind: np.ndarray, distance: np.ndarray) -> None:
+        """Count the samples whose texel lies in [lo, hi) (a band's own rows; its halo counts in its neighbours)."""
+        from .raycast import tally_hits
+
+        (cast, front, back, fallback), largest, histogram = tally_hits(
+            texel, lo, hi, kind, distance, self.back, self.front + self.back, self.BINS)
+        self.cast += cast
+        self.front_hits += front
+        self.back_hits += back
+        self.fallback += fallback
+        self.largest = max(self.largest, largest)
+        self.histogram += histogram
 
     def report(self) -> dict:
         hits = self.front_hits + self.back_hits

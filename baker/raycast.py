@@ -488,3 +488,47 @@ def cast_samples(grid, rule: str, frags, low_corners, low_normals, cage_corners=
                   low_normals, cage, use_cage, float(front), float(back), bool(ignore_backfaces), fallback,
                   corners, hit_tri, hit_bary, hit_dist, hit_kind)
     return hit_tri, hit_bary, hit_dist, hit_kind
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _tally(texel, lo, hi, kind, dist, back, scale, bins):
+    """Counts over the samples whose texel is in [lo, hi): cast, front hits, back hits, fallbacks, the largest
+    |distance| of a ray hit and the histogram of ray-hit distances. Integer sums: the same on any thread count."""
+    n = texel.shape[0]
+    blocks = max(1, min(64, n // 65536))
+    part = np.zeros((blocks, 4), np.int64)
+    largest = np.zeros(blocks, np.float32)
+    hist = np.zeros((blocks, bins), np.int64)
+    for b in prange(blocks):
+        for f in range(n * b // blocks, n * (b + 1) // blocks):
+            if not (texel[f] >= lo and texel[f] < hi):
+                continue
+            part[b, 0] += 1
+            if kind[f] == 2:
+                part[b, 3] += 1
+            if kind[f] != 1:
+                continue
+            d = dist[f]
+            if d > 0:
+                part[b, 1] += 1
+            else:
+                part[b, 2] += 1
+            largest[b] = max(largest[b], abs(d))
+            x = (d + back) * scale  # float32, as numpy computed it before
+            k = int(x) if x > 0 else 0
+            hist[b, min(k, bins - 1)] += 1
+    return part.sum(axis=0), largest.max(), hist.sum(axis=0)
+
+
+def tally_hits(texel: np.ndarray, lo: int, hi: int, kind: np.ndarray, dist: np.ndarray, back: float, span: float,
+               bins: int):
+    """(cast, front, back, fallback), largest |d| and the distance histogram of the samples with texel in [lo, hi).
+
+    Bin k holds ray hits with (d + back) / span · bins in [k, k + 1), clipped to the first and last bins.
+    """
+    if not (len(texel) == len(kind) == len(dist)):
+        raise ValueError("texel, kind and dist must have one entry per sample")
+    counts, largest, hist = _tally(texel, int(lo), int(hi), kind, np.ascontiguousarray(dist, np.float32),
+                                   np.float32(back), np.float32(bins / span), int(bins))
+    return tuple(int(c) for c in counts), float(largest), hist
+

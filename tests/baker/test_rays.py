@@ -169,3 +169,34 @@ def test_report_fractions_add_up(meshes):
     assert f["front"] + f["back"] + f["missed"] + f["fallback"] == pytest.approx(1.0, abs=1e-5)
     assert sum(rays["distance_histogram"]["counts"]) == rays["hits"]
     assert f["front"] > 0.1 and f["back"] > 0.1  # Spot's high surface lies on both sides of the low one
+
+
+def test_tally_hits_counts_like_a_plain_loop():
+    """The parallel tally kernel against an obvious per-sample loop, with a band window, misses and fallbacks."""
+    from baker.raycast import tally_hits
+
+    rng = np.random.default_rng(7)
+    n, bins, front, back = 300_000, 24, 0.05, 0.07
+    texel = rng.integers(-1, 5000, n).astype(np.int64)
+    kind = rng.choice(np.array([0, 1, 1, 1, 2], np.int8), n)
+    dist = rng.uniform(-back, front, n).astype(np.float32)
+    dist[:50] = [-back, front, 0.0, -0.0] * 12 + [1e-9, -1e-9]  # the ends and zero
+    lo, hi = 1000, 4000
+    cast = fr = bk = fb = 0
+    largest = 0.0
+    hist = np.zeros(bins, np.int64)
+    for t, k, d in zip(texel.tolist(), kind.tolist(), dist.tolist()):
+        if not lo <= t < hi:
+            continue
+        cast += 1
+        fb += k == 2
+        if k == 1:
+            fr += d > 0
+            bk += d <= 0
+            largest = max(largest, abs(d))
+            x = np.float32(np.float32(d) + np.float32(back)) * np.float32(bins / (front + back))
+            hist[min(max(int(x), 0), bins - 1)] += 1
+    counts, got_largest, got_hist = tally_hits(texel, lo, hi, kind, dist, back, front + back, bins)
+    assert counts == (cast, fr, bk, fb)
+    assert got_largest == largest
+    np.testing.assert_array_equal(got_hist, hist)
