@@ -111,6 +111,24 @@ def test_one_fbx_file_holding_low_and_high_bakes_like_the_two_objs(client, spot_
     same_map(image, obj_normals, low_obj, "one fbx")
 
 
+def test_one_file_with_udim_tiles_or_a_named_uv_set_bakes_like_the_two_objs(client, spot_obj, obj_normals, tmp_path):
+    """The other two ways a one-file job is baked: per UDIM tile (Spot's UVs are all in 1001), and with uv_set
+    named, where the low side is read with it and the high side without."""
+    low_obj, high_obj = spot_obj
+    path = usd_parts(tmp_path / "spot.usdc", [("spot_low", low_obj, True), ("spot_high", high_obj, True)])
+    upload = ("spot.usdc", path.read_bytes())
+    r = client.post("/v1/bakes", files={"low": upload},
+                    data={"settings": json.dumps({**SETTINGS, "match": "name", "tiles": [1001]})})
+    assert r.status_code == 202, r.text
+    job = wait_status(client, r.json()["id"])
+    assert job["status"] == "succeeded", job["error"]
+    tile = next(o["url"] for o in job["outputs"] if o["filename"] == "normal.1001.png")
+    same_map(decode_normals(client.get(tile).content), obj_normals, low_obj, "one file, tile 1001")
+    job, image = baked_normals(client, upload, None, {**SETTINGS, "match": "name", "uv_set": "st"})
+    assert job["report"]["stages"][0] == {**job["report"]["stages"][0], "stage": "LoadMeshes", "count": 2}
+    same_map(image, obj_normals, low_obj, "one file, uv_set st")
+
+
 def test_one_usd_file_with_two_intersecting_spots_bakes_each_as_if_alone(client, spot_obj, tmp_path):
     """a_low/a_high and b_low/b_high in one stage, the copies intersecting: each half of the map must be the copy
     baked by itself (tests/baker/test_groups.py), which it is not when the parts are not split and grouped."""
