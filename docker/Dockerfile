@@ -26,9 +26,10 @@ COPY pyproject.toml README.md ./
 COPY baker/ baker/
 COPY service/ service/
 COPY api/ api/
-# The project's lower bounds are in pyproject.toml; the image installs what they resolve to at build time.
+# The project's lower bounds are in pyproject.toml; the image installs what they resolve to at build time. The usd
+# and fbx extras let the API take USD and FBX uploads (manylinux wheels, no system libraries).
 # hadolint ignore=DL3013
-RUN pip install --no-cache-dir ".[distributed]"
+RUN pip install --no-cache-dir ".[distributed,usd,fbx]"
 
 # ---------------------------------------------------------------------------------------------- runtime
 FROM python:3.11-slim-bookworm AS runtime
