@@ -3,8 +3,8 @@
 Channels 0-2 hold the normal, channel 3 the weight (the summed area of samples that hit), and each further map
 three channels. Normals are normalised at resolve time, every other channel is divided by the weight.
 
-The sum runs over the fragment list in one thread: no two threads ever add into the same texel, and the result
-is the same on any number of cores.
+Each thread owns a range of texels and adds its fragments in list order: no two threads ever add into the same
+texel, and the result is the same on any number of cores.
 """
 from __future__ import annotations
 
@@ -20,24 +20,61 @@ def new_buffer(texels: int, maps: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 
 @njit(cache=True, nogil=True)
-def _accumulate(texel, area, values, first_texel, buffer, coverage):
-    channels = values.shape[1]
+def _texel_bounds(texel, first_texel, texels, parts):
+    """parts + 1 texel bounds that split the fragments into runs of about equal size (by a histogram of 4096
+    texel ranges), so each thread of _accumulate gets its share."""
+    bins = 4096
+    width = max(1, (texels + bins - 1) // bins)
+    counts = np.zeros(bins + 1, np.int64)
     for f in range(texel.shape[0]):
-        p = texel[f] - first_texel
-        if texel[f] < 0:
-            continue
-        a = area[f]
-        coverage[p] += a
-        if values[f, WEIGHT] > 0.0:
-            for c in range(channels):
-                buffer[p, c] += a * values[f, c]
+        if texel[f] >= 0:
+            counts[(texel[f] - first_texel) // width] += 1
+    total = counts.sum()
+    bounds = np.empty(parts + 1, np.int64)
+    bounds[0] = 0
+    k = 1
+    running = 0
+    for b in range(bins + 1):
+        running += counts[b]
+        while k < parts and running * parts >= total * k:
+            bounds[k] = min(texels, (b + 1) * width)
+            k += 1
+    for j in range(k, parts + 1):
+        bounds[j] = texels
+    return bounds
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _accumulate(texel, area, values, first_texel, buffer, coverage, bounds):
+    """Each part owns the texels in [bounds[i], bounds[i + 1]) and walks the whole fragment list in order, adding
+    only its own: no two threads touch one texel, and each texel's sum runs in fragment order, as serially."""
+    channels = values.shape[1]
+    for i in prange(bounds.shape[0] - 1):
+        lo = bounds[i]
+        hi = bounds[i + 1]
+        for f in range(texel.shape[0]):
+            p = texel[f] - first_texel
+            if not (texel[f] >= 0 and p >= lo and p < hi):
+                continue
+            a = area[f]
+            coverage[p] += a
+            if values[f, WEIGHT] > 0.0:
+                for c in range(channels):
+                    buffer[p, c] += a * values[f, c]
 
 
 def accumulate(frags, values: np.ndarray, buffer: np.ndarray, coverage: np.ndarray, first_texel: int = 0) -> None:
-    """Add area · value of every fragment into the buffer; texel indices are offset by first_texel (for tiles)."""
+    """Add area · value of every fragment into the buffer; texel indices are offset by first_texel (for tiles).
+
+    The result is bit-identical on any number of threads (see _accumulate).
+    """
+    import numba
+
     if values.shape[0] != len(frags.texel) or values.shape[1] != buffer.shape[1]:
         raise ValueError("values must be (fragments, buffer channels)")
-    _accumulate(frags.texel, frags.area, values, int(first_texel), buffer, coverage)
+    parts = numba.get_num_threads() if len(frags.texel) > 1 << 16 else 1
+    bounds = _texel_bounds(frags.texel, int(first_texel), len(buffer), parts)
+    _accumulate(frags.texel, frags.area, values, int(first_texel), buffer, coverage, bounds)
 
 
 @njit(cache=True, nogil=True, parallel=True)
