@@ -33,6 +33,9 @@ class SampleContext:
     signs: np.ndarray  # (T, 3) float32
     front: float
     back: float
+    # Bake groups (match: name): (baker.groups.Plan, one voxel grid per group); occlusion rays see only their
+    # group's high parts, as the cast does.
+    groups: tuple | None = None
     # Per-bake memo of what the samplers derive once (decoded textures, the occlusion BVH, curvature, ...),
     # filled lazily by the modules that own each entry; a new context per bake, so nothing leaks between bakes.
     cache: dict = field(default_factory=dict)

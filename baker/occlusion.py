@@ -923,6 +923,38 @@ def ray_distance(ctx) -> float:
     return float(np.linalg.norm(np.asarray(grid.dims, np.float64) * grid.cell))
 
 
+def _by_group(ctx, frags, hits):
+    """For a grouped bake (match: name): per group, (its samples, their hit triangles as indices into the group's
+    high triangles, the group's index). Ungrouped: None."""
+    if ctx.groups is None:
+        return None
+    plan, _ = ctx.groups
+    group = plan.low_group[frags.triangle]
+    out = []
+    for g, idx in enumerate(plan.high_sets):
+        sel = np.flatnonzero(group == g)
+        if not len(sel):
+            continue
+        key = f"group_local_{g}"
+        if key not in ctx.cache:  # high triangle -> its index among the group's, -1 outside the group
+            ctx.cache[key] = np.full(len(ctx.high.triangles), -1, np.int64)
+            ctx.cache[key][idx] = np.arange(len(idx))
+        local = ctx.cache[key]
+        tri = hits.triangle[sel]
+        out.append((sel, np.where(tri >= 0, local[np.maximum(tri, 0)], -1), g))
+    return out
+
+
+def _group_bvh(ctx, g: int) -> BVH:
+    key = f"occlusion_bvh_{g}"
+    if key not in ctx.cache:
+        from .surface import high_corners
+
+        plan, _ = ctx.groups
+        ctx.cache[key] = build_bvh(np.ascontiguousarray(high_corners(ctx)[plan.high_sets[g]]))
+    return ctx.cache[key]
+
+
 def _occlusion_chunk(ctx, frags, hits):
     """(ao, object-space bent normals) of one chunk, computed once for both maps."""
     memo = ctx.cache.get("occlusion_chunk")
@@ -933,8 +965,17 @@ def _occlusion_chunk(ctx, frags, hits):
     points, shading, geometric = sample_geometry(ctx, hits)
     keys = sample_keys(frags, ctx.settings.seed)
     want_bent = "bentnormal" in ctx.settings.maps
-    value = ambient_occlusion(occlusion_bvh(ctx), points, shading, geometric, hits.triangle, keys,
-                              ctx.settings.ao_rays, ray_distance(ctx), _offset(ctx), want_bent)
+    args = (ctx.settings.ao_rays, ray_distance(ctx), _offset(ctx), want_bent)
+    groups = _by_group(ctx, frags, hits)
+    if groups is None:
+        value = ambient_occlusion(occlusion_bvh(ctx), points, shading, geometric, hits.triangle, keys, *args)
+    else:  # each group's samples against the BVH of its own high parts only
+        ao = np.ones(len(points), np.float32)
+        bent = np.zeros((len(points), 3), np.float32)
+        for sel, local, g in groups:
+            ao[sel], bent[sel] = ambient_occlusion(_group_bvh(ctx, g), points[sel], shading[sel], geometric[sel],
+                                                   local, keys[sel], *args)
+        value = (ao, bent)
     ctx.cache["occlusion_chunk"] = (hits, value)
     return value
 
@@ -977,6 +1018,8 @@ def _report_rays(ctx) -> dict:
              "distribution": "cosine-weighted, stratified elevation, van der Corput azimuth"}
     if bvh is not None:
         entry["bvh"] = bvh.stats()
+    if ctx.groups is not None:
+        entry["occluders"] = "each bake group's own high parts (match: name)"
     return entry
 
 
@@ -997,10 +1040,19 @@ def _thickness_chunk(ctx, frags, hits):
 
     points, shading, geometric = sample_geometry(ctx, hits)
     keys = sample_keys(frags, ctx.settings.seed, _SALT_THICKNESS)
-    value, count = thickness(ctx.grid, points, shading, geometric, hits.triangle >= 0, keys, ctx.settings.ao_rays,
-                             ray_distance(ctx), _offset(ctx))
-    stats = ctx.cache.setdefault("thickness_stats", {"samples": 0, "without_hit": 0})
     valid = hits.triangle >= 0
+    groups = _by_group(ctx, frags, hits)
+    if groups is None:
+        value, count = thickness(ctx.grid, points, shading, geometric, valid, keys, ctx.settings.ao_rays,
+                                 ray_distance(ctx), _offset(ctx))
+    else:  # through each group's own grid (baker.groups)
+        value = np.zeros(len(points), np.float32)
+        count = np.zeros(len(points), np.int32)
+        for sel, _, g in groups:
+            value[sel], count[sel] = thickness(ctx.groups[1][g], points[sel], shading[sel], geometric[sel],
+                                               valid[sel], keys[sel], ctx.settings.ao_rays, ray_distance(ctx),
+                                               _offset(ctx))
+    stats = ctx.cache.setdefault("thickness_stats", {"samples": 0, "without_hit": 0})
     stats["samples"] += int(valid.sum())
     stats["without_hit"] += int((valid & (count == 0)).sum())
     return value

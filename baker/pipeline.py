@@ -215,7 +215,7 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
         cage_corners = low_corners + settings.cage_offset * push.astype(np.float64)
 
     ctx = SampleContext(settings, grid, low, high, low_corners, low_normals, high_normals, tangents, signs,
-                        front, back)
+                        front, back, (plan, group_grids) if plan is not None else None)
     high_corners = None
     if settings.fallback == "nearest":
         high_corners = np.ascontiguousarray(high.corner_positions(), np.float64)

@@ -127,3 +127,36 @@ def test_cli_exits_2_when_names_do_not_match(meshes, tmp_path):
                         "--size", "32", "--match", "name"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 2, r.stderr
     assert "does not end in _low" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("name", ["ao", "thickness"])
+def test_occlusion_rays_see_only_their_own_group(spots, name):
+    """AO and thickness of a grouped bake equal those of the same meshes with the other copy moved 100 units away
+    (same triangles, texels and sample keys, so the same rays; raw EXR values, as the thickness encoding scales by
+    the mesh's extent; the ray origin's push scales with it too, hence a few AO texels a ray apart, and thickness
+    within 0.002); with the
+    copies intersecting and no matching, each copy shades the other."""
+    low, high = spots
+    settings = dict(SETTINGS, maps=name, ao_rays=16, ao_distance=0.3, format="exr")
+    two_low = combine([low, low], ["a_low", "b_low"])
+    two_high = combine([high, high], ["a_high", "b_high"], uv_halves=False)
+    grouped = bake(two_low, two_high, BakeSettings(**settings, match="name"))
+    mixed = bake(two_low, two_high, BakeSettings(**settings)).images[name]
+    for k in range(2):
+        far_low, far_high = combine([low, low], ["a_low", "b_low"]), combine([high, high], ["a", "b"], False)
+        for mesh, part in ((far_low, low), (far_high, high)):
+            other = np.arange(part.triangle_count * (1 - k), part.triangle_count * (2 - k))
+            moved = np.unique(mesh.triangles[other])
+            mesh.positions = mesh.positions.copy()
+            mesh.positions[moved] += 100.0
+        alone = bake(far_low, far_high, BakeSettings(**settings)).images[name]
+        ours, ref, other = (halves(a)[k][..., 0] for a in (grouped.images[name], alone, mixed))
+        mask = covered(halves(bake(two_low, two_high, BakeSettings(**SETTINGS, match="name")).images["normal"])[k])
+        diff = np.abs(ours - ref)[mask]
+        print(f"{name} copy {'ab'[k]}: {int((diff > 1e-5).sum())} of {int(mask.sum())} texels differ from alone, "
+              f"p99 {np.percentile(diff, 99):.4f}; "
+              f"{int((np.abs(other - ref)[mask] > 0.05).sum())} differ by > 0.05 without matching")
+        assert np.percentile(diff, 99) < 0.002  # thickness: the push's share of each depth
+        if name == "ao":
+            assert (diff > 1e-5).mean() < 0.01 and diff.max() <= 2 / 16 + 1e-6
+        assert (np.abs(other - ref)[mask] > 0.05).sum() > 200
