@@ -163,8 +163,9 @@ class Daemon:
         self.served = 0
 
     def serve(self) -> None:
-        from .pipeline import warm_up
+        from .pipeline import keep_freed_memory, warm_up
 
+        keep_freed_memory()
         warm_up()  # compile or load every kernel before the socket exists: a client never waits for it
         path = socket_path()
         os.makedirs(os.path.dirname(path), mode=0o700, exist_ok=True)

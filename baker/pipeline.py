@@ -624,6 +624,28 @@ def bake_files(low: str | Path, high: str | Path, outdir: str | Path, settings: 
     return result.report, outputs
 
 
+def keep_freed_memory() -> bool:
+    """For processes that bake again and again (the daemon, workers): serve big arrays from the heap and keep
+    pages that are freed, up to 1 GiB, instead of unmapping them.
+
+    A fresh page costs a fault and a kernel zeroing (about 1 GB/s here); glibc maps every array over 32 MiB
+    afresh, so each bake paid for its buffers again (measured: 7,900 faults per warm Spot 2048² bake; 4
+    after this). glibc only; elsewhere it does nothing and returns False.
+    """
+    import ctypes
+    import ctypes.util
+
+    name = ctypes.util.find_library("c")
+    if not name or "libc" not in name:
+        return False
+    try:
+        libc = ctypes.CDLL(name)
+        m_trim_threshold, m_mmap_max = -1, -4
+        return bool(libc.mallopt(m_mmap_max, 0)) and bool(libc.mallopt(m_trim_threshold, 1 << 30))
+    except (OSError, AttributeError):
+        return False
+
+
 def warm_up() -> None:
     """Compile or load every kernel from the cache with tiny bakes, so the first real job starts at once.
 

@@ -130,6 +130,7 @@ def worker_main(spec: WorkerSpec, ready) -> None:
         from baker import pipeline
 
         t0 = time.monotonic()
+        pipeline.keep_freed_memory()  # bake after bake without faulting in fresh pages each time
         pipeline.warm_up()
         log.info("warm in %.1f s with %d threads", time.monotonic() - t0, numba.get_num_threads())
     except Exception:

@@ -38,3 +38,29 @@ def test_daemon_bakes_the_same_files_and_reports_errors(env, meshes, tmp_path):
                              "--size", "32"], env=env, cwd=spot, capture_output=True, text=True, timeout=300)
     assert inside.returncode == 0, inside.stderr
     assert run(env, "daemon", "stop").stdout.strip() == "bake daemon stopped"
+
+
+def test_keep_freed_memory_stops_refaulting_big_arrays():
+    """In a fresh process, after keep_freed_memory a freed 64 MiB array's pages serve the next one: the second
+    allocation and write takes (almost) no page faults, where plain glibc unmaps and faults every page again."""
+    import subprocess
+    import sys
+
+    code = """
+import resource, sys
+import numpy as np
+from baker.pipeline import keep_freed_memory
+if sys.argv[1] == "keep":
+    assert keep_freed_memory()
+faults = []
+for _ in range(3):
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    a = np.empty(64 << 20, np.uint8)
+    a.fill(1)
+    del a
+    faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+print(faults[-1])
+"""
+    plain, kept = (int(subprocess.run([sys.executable, "-c", code, mode], capture_output=True, text=True,
+                                      check=True).stdout) for mode in ("plain", "keep"))
+    assert kept < 100 and plain > 10 * max(kept, 1), (plain, kept)
