@@ -148,7 +148,9 @@ def estimate_memory(low: Mesh, high: Mesh, settings: BakeSettings, *, streamed: 
     band = rows * _row_bytes(fragments, w, h, channels)
     encode = (w * rows if streamed and not settings.fill else w * h) * 3 * 2 * 2.5
     low_mesh = low.triangle_count * 400
-    return int(150 * 2**20 + mesh + grid + images + band + encode + low_mesh)
+    # A tenth for the heap's fragmentation: a worker that keeps freed pages (keep_freed_memory) measured 1.59 GiB
+    # on the 8192² normal+AO+height bake that peaks at 1.45 GiB in a fresh process.
+    return int(1.1 * (150 * 2**20 + mesh + grid + images + band + encode + low_mesh))
 
 
 def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = None,
