@@ -127,6 +127,12 @@ def test_one_file_with_udim_tiles_or_a_named_uv_set_bakes_like_the_two_objs(clie
     job, image = baked_normals(client, upload, None, {**SETTINGS, "match": "name", "uv_set": "st"})
     assert job["report"]["stages"][0] == {**job["report"]["stages"][0], "stage": "LoadMeshes", "count": 2}
     same_map(image, obj_normals, low_obj, "one file, uv_set st")
+    # tangent space: MikkTSpace on the split-off low parts, and their low_baked.glb
+    tangent = {**SETTINGS, "space": "tangent"}
+    bake_files(SPOT / "spot_low.obj", SPOT / "spot_high.obj", tmp_path / "obj", BakeSettings(**tangent))
+    job, image = baked_normals(client, upload, None, {**tangent, "match": "name"})
+    assert "low_baked.glb" in {o["filename"] for o in job["outputs"]}
+    same_map(image, decode_normals((tmp_path / "obj" / "normal.png").read_bytes()), low_obj, "one file, tangent")
 
 
 def test_one_usd_file_with_two_intersecting_spots_bakes_each_as_if_alone(client, spot_obj, tmp_path):
