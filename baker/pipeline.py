@@ -599,21 +599,32 @@ def bake_files(low: str | Path, high: str | Path, outdir: str | Path, settings: 
     low_mesh = load_mesh(low, require_uvs=True, role="low", uv_set=settings.uv_set)
     high_mesh = load_mesh(high, role="high")
     cage_mesh = load_mesh(cage, role="cage") if cage is not None else None
+    return bake_loaded(low_mesh, high_mesh, outdir, settings, cage=cage_mesh, loads=2 + (cage is not None),
+                       started=t0, progress=progress, cancel=cancel, memory_limit=memory_limit)
+
+
+def bake_loaded(low: Mesh, high: Mesh, outdir: str | Path, settings: BakeSettings, *, cage: Mesh | None = None,
+                loads: int = 2, started: float | None = None, progress: Progress | None = None,
+                cancel: CancelCheck | None = None,
+                memory_limit: int | None = DEFAULT_MEMORY_LIMIT) -> tuple[dict, list[OutputFile]]:
+    """bake_files for meshes already loaded (started: perf_counter() when loading began, for the report's
+    LoadMeshes stage and total; loads: how many files were read). PNG maps are streamed to their files."""
+    t0 = time.perf_counter() if started is None else started
     load_s = time.perf_counter() - t0
     if settings.tiles is not None:  # UDIM: one image per tile, written as each tile finishes
         from .udim import bake_files_tiles
 
-        return bake_files_tiles(low_mesh, high_mesh, cage_mesh, outdir, settings, load_s, t0, progress=progress,
+        return bake_files_tiles(low, high, cage, outdir, settings, load_s, t0, progress=progress,
                                 cancel=cancel, memory_limit=memory_limit)
     Path(outdir).mkdir(parents=True, exist_ok=True)
     streams = None if settings.fill else MapStreams(Path(outdir), settings, glb=settings.space == "tangent")
     try:
-        result = bake(low_mesh, high_mesh, settings, cage=cage_mesh, progress=progress, cancel=cancel,
+        result = bake(low, high, settings, cage=cage, progress=progress, cancel=cancel,
                       memory_limit=memory_limit, sink=streams)
-        result.report["memory_estimate_bytes"] = estimate_memory(low_mesh, high_mesh, settings,
+        result.report["memory_estimate_bytes"] = estimate_memory(low, high, settings,
                                                                  streamed=streams is not None)
-        result.report["stages"].insert(0, {"stage": "LoadMeshes", "count": 2 + (cage is not None),
-                                           "self_s": round(load_s, 6), "total_s": round(load_s, 6), "depth": 0})
+        result.report["stages"].insert(0, {"stage": "LoadMeshes", "count": loads, "self_s": round(load_s, 6),
+                                           "total_s": round(load_s, 6), "depth": 0})
         outputs = write_outputs(result, outdir, settings, streams=streams)
     except BaseException:
         if streams is not None:

@@ -17,7 +17,7 @@ FAST = ["--front", "0.06", "--back", "0.06"]
 KEYS = [f"client-test-{i}" for i in range(60)]
 _keys = itertools.count()
 
-# Roomy enough for a 16384² bake to pass intake and be refused by the worker's memory limit (a failed bake),
+# Roomy enough for a 16384² EXR bake to pass intake and be refused by the worker's memory limit (a failed bake),
 # small enough that a 3 MB upload is refused (413).
 FARM_ENV = {
     "MESHBAKE_API_KEYS": ",".join(KEYS),

@@ -57,7 +57,7 @@ def test_the_sync_client(farm, key, tmp_path):
         assert invalid.value.status == 422
         assert invalid.value.problem.model_extra["errors"][0]["field"] == "settings.size"
 
-        failing = c.submit(LOW, HIGH, settings={**SMALL, "size": 16384})
+        failing = c.submit(LOW, HIGH, settings={**SMALL, "size": 16384, "format": "exr"})  # EXR is held whole
         with pytest.raises(BakeFailed) as failed:
             c.wait(failing.id)
         assert failed.value.bake.status == "failed"
@@ -83,7 +83,7 @@ def test_the_async_client(farm, key, tmp_path):
             listed = await c.list()
             with pytest.raises(ProblemError) as missing:
                 await c.get("no-such-bake")
-            failing = await c.submit(LOW, HIGH, settings={**SMALL, "size": 16384})
+            failing = await c.submit(LOW, HIGH, settings={**SMALL, "size": 16384, "format": "exr"})
             with pytest.raises(BakeFailed) as failed:
                 await c.wait(failing.id)
             streamed = [e async for e in c.events(done[1].id)]

@@ -26,7 +26,7 @@ def overlap(bakes: list[dict]) -> int:
 
 def test_six_bakes_three_at_once(farm, key, tmp_path):
     entries = {name: {"size": size} for name, size in SIZES.items()}
-    entries["huge"] = {"size": 16384}  # accepted, then refused by the worker's memory limit: a failed bake
+    entries["huge"] = {"size": 16384, "format": "exr"}  # accepted, then refused by the worker's memory limit
     manifest = tmp_path / "bakes.toml"
     toml_manifest(manifest, entries)
 

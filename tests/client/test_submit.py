@@ -75,8 +75,10 @@ def test_a_bad_file_exits_2_and_prints_the_servers_detail(farm, key, tmp_path):
 
 
 def test_a_failed_bake_exits_1_with_the_jobs_problem(farm, key, tmp_path):
-    # 16384² passes the server's limits but not the worker's memory limit: the job is accepted, then fails.
-    run = meshbake("submit", LOW, HIGH, "-o", tmp_path / "out", "--size", "16384", *FAST, *connect(farm, key))
+    # 16384² in EXR (held whole, 3 GiB) passes the server's limits but not the worker's memory limit: the job is
+    # accepted, then fails. (PNG maps stream to their files, and 16384² of those fits.)
+    run = meshbake("submit", LOW, HIGH, "-o", tmp_path / "out", "--size", "16384", "--format", "exr", *FAST,
+                   *connect(farm, key))
     assert run.returncode == 1, (run.stdout, run.stderr)
     (job,) = jobs(farm, key)
     assert job["status"] == "failed"
