@@ -146,6 +146,43 @@ def _stage(report, name):
     return sum(s["self_s"] for s in report["stages"] if s["stage"] == name)
 
 
+COLD_START = r"""
+import json, sys, time
+t0 = time.perf_counter()
+from numba.core import dispatcher
+loads = []
+plain = dispatcher.Dispatcher.compile
+def timed(self, sig):  # every first call of a kernel in this process: a load from the cache (or a compile)
+    start = time.perf_counter()
+    try:
+        return plain(self, sig)
+    finally:
+        loads.append(time.perf_counter() - start)
+dispatcher.Dispatcher.compile = timed
+from baker.pipeline import bake_files
+from baker.settings import BakeSettings
+imported = time.perf_counter()
+low, high, out = sys.argv[1:4]
+bake_files(low, high, out, BakeSettings(size=256, front=0.06, back=0.06))
+first = time.perf_counter()
+bake_files(low, high, out, BakeSettings(size=256, front=0.06, back=0.06))
+print(json.dumps({"imports_s": imported - t0, "kernel_loads": len(loads), "kernel_load_s": sum(loads),
+                  "first_bake_s": first - imported, "second_bake_s": time.perf_counter() - first}))
+"""
+
+
+def cold_start(runs: int) -> dict:
+    """A fresh process with a populated kernel cache: imports, loading the kernels (numba's first-dispatch
+    set-up included), and a 256² Spot bake, first and second in the process (the second is warm)."""
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [sys.executable, "-c", COLD_START, str(SPOT / "spot_low.obj"), str(SPOT / "spot_high.obj"), tmp]
+        run_measured(cmd)  # fills the cache, not counted
+        for _ in range(runs):
+            rows.append(json.loads(run_measured(cmd)[1].strip().splitlines()[-1]))
+    return {k: round(statistics.median(r[k] for r in rows), 4) for k in rows[0]}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks")
     ap.add_argument("--quick", action="store_true", help="skip the 1.3M-triangle sphere")
@@ -162,6 +199,11 @@ def main(argv=None) -> int:
                           MESHBAKE_DAEMON="1")
         subprocess.run([sys.executable, "-c", "import sys; from api.cli import main; sys.exit(main())", "daemon",
                         "start", "--idle", "600"], check=True, env=daemon_env, capture_output=True)
+    cold = None if args.only else cold_start(args.runs)
+    if cold:
+        print(f"cold start (fresh process, kernels cached): imports {cold['imports_s']:.3f} s, "
+              f"{cold['kernel_loads']:.0f} kernel loads {cold['kernel_load_s']:.3f} s, first 256² bake "
+              f"{cold['first_bake_s']:.3f} s, second {cold['second_bake_s']:.3f} s", flush=True)
     try:
         for case in cases(args.quick) + (big_cases() if args.big else []):
             if args.only and case[0] not in args.only:
@@ -177,10 +219,17 @@ def main(argv=None) -> int:
         if daemon_env is not None:
             subprocess.run([sys.executable, "-c", "import sys; from api.cli import main; sys.exit(main())",
                             "daemon", "stop"], env=daemon_env, capture_output=True)
+    by_case = {r["case"]: r for r in rows}
+    if "spot-2048" in by_case and "spot-2048-16spp" in by_case:  # the issue's bound: at most 4x
+        one, sixteen = by_case["spot-2048"], by_case["spot-2048-16spp"]
+        warm = (f", warm {sixteen['warm_median_s'] / one['warm_median_s']:.2f}x" if one["warm_median_s"]
+                and sixteen["warm_median_s"] else "")
+        print(f"16 samples cost {sixteen['median_s'] / one['median_s']:.2f}x one sample (whole command{warm})")
     RESULTS.mkdir(exist_ok=True)
     previous = sorted(RESULTS.glob("bench-*.json"))
     path = RESULTS / time.strftime("bench-%Y%m%d-%H%M%S.json")
-    path.write_text(json.dumps({"machine": os.uname().nodename, "cpus": os.cpu_count(), "rows": rows}, indent=2))
+    path.write_text(json.dumps({"machine": os.uname().nodename, "cpus": os.cpu_count(), "cold_start": cold,
+                                "rows": rows}, indent=2))
     if previous:
         old = {r["case"]: r for r in json.loads(previous[-1].read_text())["rows"]}
         for r in rows:
