@@ -1,6 +1,14 @@
-"""Wavefront OBJ (+ MTL) reader over numpy, without trimesh.
+"""Wavefront OBJ (+ MTL) reader over numpy and numba, without trimesh.
 
-How it is fast: the file is read once and classified line by line with array operations on its
+Two readers, one result. The fast one (`_read_fast`, kernels in baker.io._obj_kernels) cuts the file into
+chunks of whole lines, counts each chunk's lines of every kind in parallel, and then parses all chunks in
+parallel straight from the bytes, each into its own rows of the output arrays; numbers are converted exactly
+(see that module), and the few that need a full decimal conversion go through numpy's parser. It reads the
+common subset of OBJ (plain decimal numbers, `v`, `v/vt`, `v//vn`, `v/vt/vn` corners, indices in range) and
+gives up on anything else. Then the Python reader (`_read_python`) reads the file: it reads everything below,
+and it is the one that names the problem, with the file and line, in a file that cannot be read.
+
+How the Python reader is fast: the file is read once and classified line by line with array operations on its
 bytes (the first two or three bytes of each line say `v`, `vt`, `vn` or `f`). The lines of each kind
 are gathered into one byte string (runs of consecutive lines are sliced, not copied line by line),
 their keywords blanked, and all numbers parsed by numpy's C parser in one call; the structure
@@ -27,6 +35,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -542,19 +551,30 @@ def _names_to_ids(state: np.ndarray, names: list[str], default: str):
     return remap[state + 1], out_names
 
 
-def load_obj(path: Path, label: str, *, require_uvs: bool = False) -> Mesh:
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise MeshError(f"{label}: cannot read file: {exc.strerror or exc}") from None
-    stats: dict = {"format": "obj", "warnings": []}
-    lines = _Lines(_normalise(data))
+class _Parsed(NamedTuple):
+    """What a reader makes of the file's lines, before triangulation and materials."""
+    positions: np.ndarray  # (V, 3) float64
+    colors: np.ndarray | None  # (V, 4) float64 where some `v` line has colours
+    uv: np.ndarray  # (VT, 2)
+    normals: np.ndarray  # (VN, 3) float64
+    cv: np.ndarray  # per face corner, 0-based vertex
+    cvt: np.ndarray | None  # per corner, 0-based texture coordinate or -1; None where no corner has one
+    cvn: np.ndarray | None  # likewise for normals
+    counts: np.ndarray  # corners per face
+    f_idx: np.ndarray  # 0-based line number of each face
+    obj_lines: list
+    obj_names: list
+    mat_lines: list
+    mat_names: list
+    mtllibs: list
 
-    # the few statement lines that are neither data nor comments
+
+def _statements(label: str, items, stats: dict):
+    """The few statement lines that are neither data nor comments: (line index, text) in file order."""
     obj_lines, obj_names, mat_lines, mat_names, mtllibs = [], [], [], [], []
     unknown = 0
-    for i in np.flatnonzero(lines.kind == _CTRL).tolist():
-        text = lines.text(i).strip()
+    for i, text in items:
+        text = text.strip()
         key, _, rest = text.partition(" ")
         rest = rest.strip()
         if key in ("o", "g"):
@@ -573,6 +593,15 @@ def load_obj(path: Path, label: str, *, require_uvs: bool = False) -> Mesh:
     if unknown:
         stats["unknown_statements"] = unknown
         stats["warnings"].append(f"{unknown:,} lines with unknown statements ignored")
+    return obj_lines, obj_names, mat_lines, mat_names, mtllibs
+
+
+def _read_python(label: str, data: bytes, stats: dict) -> _Parsed:
+    """The reader over numpy's parsers: reads every file the format allows, and names the problem (file and
+    line) in every file that it refuses."""
+    lines = _Lines(_normalise(data))
+    ctrl = np.flatnonzero(lines.kind == _CTRL).tolist()
+    statements = _statements(label, ((i, lines.text(i)) for i in ctrl), stats)
 
     v_rows, v_counts, v_idx = _parse_floats(label, lines, _V, "v", 7)
     if len(v_idx) and v_counts.min() < 3:
@@ -588,7 +617,6 @@ def load_obj(path: Path, label: str, *, require_uvs: bool = False) -> Mesh:
         if v_rows.shape[1] >= 7:
             has_a = v_counts == 7
             colors[has_a, 3] = v_rows[has_a, 6]
-        stats["vertex_colors"] = True
 
     vt_rows, vt_counts, vt_idx = _parse_floats(label, lines, _VT, "vt", 3)
     if len(vt_idx) and vt_counts.max() > 3:
@@ -622,6 +650,85 @@ def load_obj(path: Path, label: str, *, require_uvs: bool = False) -> Mesh:
     if fvn is not None:
         cvn = _resolve(fvn, before(vn_idx) if has_neg else None, len(vn_idx), label, lines, f_idx, counts,
                        "normal", present=fvn != 0)
+    return _Parsed(positions, colors, uv, normals, cv, cvt, cvn, counts, f_idx, *statements)
+
+
+# bytes per chunk of the parallel reader; files up to this size are read as one chunk
+_CHUNK_BYTES = 1 << 20
+
+
+def _read_fast(label: str, data: bytes, stats: dict) -> _Parsed | None:
+    """The numba reader (baker.io._obj_kernels): the same result as _read_python for the files it reads, None
+    for the others (anything unusual, and every file with an error), which _read_python then reads or explains."""
+    from numba import get_num_threads
+
+    from baker.io import _obj_kernels as K
+
+    normalised = False
+    if data.startswith(b"\xef\xbb\xbf") or not data.endswith(b"\n"):
+        data = _normalise(data)
+        normalised = True
+    buf = np.frombuffer(data, np.uint8)
+    chunks = max(1, min(len(data) // _CHUNK_BYTES, 64 * get_num_threads()))
+    if chunks > 1:
+        chunks = max(chunks, 4 * get_num_threads())
+    bounds = K.chunk_bounds(data, chunks)
+    counts = K.count_lines(buf, bounds)
+    if counts[:, K.C_FLAG].any() and not normalised:
+        # CR line ends, tabs, line continuations: the same lines once _normalise has rewritten them
+        data = _normalise(data)
+        buf = np.frombuffer(data, np.uint8)
+        bounds = K.chunk_bounds(data, chunks)
+        counts = K.count_lines(buf, bounds)
+    if counts[:, K.C_F].sum() == 0:
+        return None
+    a, res, base = K.parse_lines(buf, bounds, counts)
+    if (res[:, K.R_STATUS] != K.OK).any():
+        return None
+    if res[:, K.R_SLOW].any():  # numbers that need the full conversion: numpy's, as float()
+        tok, dkind, didx = K.collect_slow(buf, bounds, base, res)
+        try:
+            vals = np.fromstring(tok[:-1].tobytes(), dtype=np.float64, sep=" ")
+        except ValueError:
+            return None
+        if len(vals) != len(didx):
+            return None
+        for code, name in ((K.D_POS, "pos"), (K.D_EXT, "ext"), (K.D_UV, "uv"), (K.D_NRM, "nrm")):
+            sel = dkind == code
+            if sel.any():
+                a[name].reshape(-1)[didx[sel]] = vals[sel]
+
+    ctrl = a["ctrl"]
+    statements = _statements(
+        label, ((int(i), data[s:e].decode("utf-8", "replace")) for i, s, e in ctrl.tolist()), stats
+    )
+    vcount = a["vcount"]
+    colors = None
+    if len(vcount) and int(res[:, K.R_MAX_V].max()) >= 6:
+        ext = a["ext"]
+        colors = np.ones((len(vcount), 4))
+        has = vcount >= 6
+        colors[has, :3] = ext[has, :3]
+        has_a = vcount == 7
+        colors[has_a, 3] = ext[has_a, 3]
+    cvt = a["cvt"] if res[:, K.R_WITH_VT].any() else None
+    cvn = a["cvn"] if res[:, K.R_WITH_VN].any() else None
+    return _Parsed(a["pos"], colors, a["uv"], a["nrm"], a["cv"], cvt, cvn, a["fcount"], a["fline"], *statements)
+
+
+def load_obj(path: Path, label: str, *, require_uvs: bool = False) -> Mesh:
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise MeshError(f"{label}: cannot read file: {exc.strerror or exc}") from None
+    stats: dict = {"format": "obj", "warnings": []}
+    parsed = _read_fast(label, data, stats)
+    if parsed is None:
+        parsed = _read_python(label, data, stats)
+    positions, colors, uv, normals, cv, cvt, cvn, counts, f_idx = parsed[:9]
+    obj_lines, obj_names, mat_lines, mat_names, mtllibs = parsed[9:]
+    if colors is not None:
+        stats["vertex_colors"] = True
 
     # fan triangulation: polygon corners c0, ck, ck+1
     F = len(counts)
@@ -645,7 +752,7 @@ def load_obj(path: Path, label: str, *, require_uvs: bool = False) -> Mesh:
     triangles = per_triangle(cv)
     corner_uvs = None
     uv_missing = 0
-    if cvt is not None and len(vt_idx):
+    if cvt is not None and len(uv):
         ti = per_triangle(cvt)
         if int(ti.min()) >= 0:
             corner_uvs = np.take(uv, ti, axis=0)
@@ -655,7 +762,7 @@ def load_obj(path: Path, label: str, *, require_uvs: bool = False) -> Mesh:
             corner_uvs[missing] = 0.0
             uv_missing = int(np.unique(face_of_tri[missing.any(axis=1)]).size)
     corner_normals = None
-    if cvn is not None and len(vn_idx):
+    if cvn is not None and len(normals):
         ni = per_triangle(cvn)
         normals32 = normals.astype(np.float32)
         if int(ni.min()) >= 0:
