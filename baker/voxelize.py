@@ -80,20 +80,83 @@ def voxelize(positions: np.ndarray, triangles: np.ndarray, resolution: int | Non
         raise ValueError("triangles must be (T, 3)")
     if len(triangles) == 0:
         raise ValueError("cannot voxelize a mesh without triangles")
-    corners = positions[triangles]
-    lo = corners.min(axis=(0, 1))
-    hi = corners.max(axis=(0, 1))
-    origin, cell, dims = grid_shape(lo, hi, resolution or resolution_for(len(triangles)))
-    counts = np.zeros(len(triangles), np.int64)
-    _touched_voxels(corners, origin, cell, dims, counts, np.empty(0, np.int64), False)
-    starts = np.zeros(len(triangles) + 1, np.int64)
-    np.cumsum(counts, out=starts[1:])
-    if starts[-1] >= 2**31:
+    T = len(triangles)
+    parts = _parts(T)
+    if int(triangles.min()) >= 0 and int(triangles.max()) < len(positions):
+        corners = np.empty((T, 3, 3))
+        lo_part = np.empty((parts, 3))
+        hi_part = np.empty((parts, 3))
+        _gather(positions, triangles, corners, lo_part, hi_part)
+        lo = lo_part.min(axis=0)  # numpy's min and max: NaN wins, as it does over the corners
+        hi = hi_part.max(axis=0)
+    else:  # numpy's indexing: negative indices count from the end, others raise IndexError
+        corners = positions[triangles]
+        lo = corners.min(axis=(0, 1))
+        hi = corners.max(axis=(0, 1))
+    origin, cell, dims = grid_shape(lo, hi, resolution or resolution_for(T))
+    # One SAT pass keeps each triangle's first _KEEP voxels; the few triangles that touch more are listed again.
+    counts = np.empty(T, np.int32)  # at most MAX_VOXELS each
+    kept = np.empty((T, _KEEP), np.int32)  # voxel ids < MAX_VOXELS = 2**24
+    _touch_kept(corners, origin, cell, dims, counts, kept)
+    if int(counts.sum(dtype=np.int64)) >= 2**31:
         raise ValueError("too many voxel records; lower the grid resolution")
-    voxel_of = np.empty(starts[-1], np.int64)
-    _touched_voxels(corners, origin, cell, dims, starts, voxel_of, True)
-    offsets, tri_index = _csr_by_voxel(voxel_of, starts, int(np.prod(dims)))
+    more = np.flatnonzero(counts > _KEEP)
+    more_at = np.zeros(len(more) + 1, np.int64)
+    np.cumsum(counts[more], out=more_at[1:], dtype=np.int64)
+    more_voxels = np.empty(more_at[-1], np.int32)
+    if len(more):
+        _touch_listed(corners, origin, cell, dims, more, more_at, more_voxels)
+    offsets, tri_index = _csr_by_voxel(counts, kept, more_at, more_voxels, int(np.prod(dims)), _parts(T, 16))
     return Grid(origin, float(cell), dims, offsets, tri_index, build_records(corners))
+
+
+_KEEP = 8  # voxels per triangle that the first pass keeps (94% of the 1.3M-triangle sphere's touch at most 4)
+
+
+def _parts(n: int, most: int = 64) -> int:
+    """How many ranges a parallel kernel splits its work into: one per thread (results do not depend on it)."""
+    from numba import get_num_threads
+
+    return max(1, min(get_num_threads(), most, n))
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _gather(positions, triangles, corners, lo_part, hi_part):
+    """corners[t, c] = positions[triangles[t, c]] (indices checked by the caller), and per range of triangles
+    the smallest and largest coordinates, NaN where one is NaN."""
+    T = triangles.shape[0]
+    parts = lo_part.shape[0]
+    for p in prange(parts):
+        lo0 = lo1 = lo2 = np.inf
+        hi0 = hi1 = hi2 = -np.inf
+        for t in range(p * T // parts, (p + 1) * T // parts):
+            for c in range(3):
+                i = triangles[t, c]
+                x = positions[i, 0]
+                y = positions[i, 1]
+                z = positions[i, 2]
+                corners[t, c, 0] = x
+                corners[t, c, 1] = y
+                corners[t, c, 2] = z
+                # "x < lo or x != x": a NaN replaces the bound and then stays, as in numpy's reduction
+                if x < lo0 or x != x:
+                    lo0 = x
+                if x > hi0 or x != x:
+                    hi0 = x
+                if y < lo1 or y != y:
+                    lo1 = y
+                if y > hi1 or y != y:
+                    hi1 = y
+                if z < lo2 or z != z:
+                    lo2 = z
+                if z > hi2 or z != z:
+                    hi2 = z
+        lo_part[p, 0] = lo0
+        lo_part[p, 1] = lo1
+        lo_part[p, 2] = lo2
+        hi_part[p, 0] = hi0
+        hi_part[p, 1] = hi1
+        hi_part[p, 2] = hi2
 
 
 @njit(cache=True, inline="always")
@@ -150,43 +213,179 @@ def _cell_range(lo, hi, origin, cell, dim):
     return max(a, 0), min(b, dim - 1)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _min3(a, b, c):
+    """numba's array min of [a, b, c], written out (it iterates with np.nditer): the first NaN, else the first
+    of the smallest."""
+    if a != a:
+        return a
+    m = a
+    if b != b:
+        return b
+    if b < m:
+        m = b
+    if c != c:
+        return c
+    if c < m:
+        m = c
+    return m
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _max3(a, b, c):
+    """numba's array max of [a, b, c], written out: the first NaN, else the first of the largest."""
+    if a != a:
+        return a
+    m = a
+    if b != b:
+        return b
+    if b > m:
+        m = b
+    if c != c:
+        return c
+    if c > m:
+        m = c
+    return m
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _box_range(tri, origin, cell, dims):
+    """The voxel ranges of a triangle's bounding box, as tri[:, k].min() / .max() give them to _cell_range."""
+    x0, x1 = _cell_range(_min3(tri[0, 0], tri[1, 0], tri[2, 0]), _max3(tri[0, 0], tri[1, 0], tri[2, 0]),
+                         origin[0], cell, dims[0])
+    y0, y1 = _cell_range(_min3(tri[0, 1], tri[1, 1], tri[2, 1]), _max3(tri[0, 1], tri[1, 1], tri[2, 1]),
+                         origin[1], cell, dims[1])
+    z0, z1 = _cell_range(_min3(tri[0, 2], tri[1, 2], tri[2, 2]), _max3(tri[0, 2], tri[1, 2], tri[2, 2]),
+                         origin[2], cell, dims[2])
+    return x0, x1, y0, y1, z0, z1
+
+
 @njit(cache=True, nogil=True, parallel=True)
-def _touched_voxels(corners, origin, cell, dims, starts, voxel_of, write):
-    """Per triangle, the voxels of its bounding box that it touches. Pass one (write False) counts them into
-    starts[t]; pass two writes them into voxel_of from starts[t], each triangle into its own range."""
+def _touch_kept(corners, origin, cell, dims, counts, kept):
+    """Per triangle, the voxels of its bounding box that it touches, in ascending order: how many into counts[t],
+    the first kept.shape[1] of them into kept[t]. Each triangle writes only its own row."""
     h = 0.5 * cell * (1.0 + _GROW)
+    most = kept.shape[1]
     for t in prange(corners.shape[0]):
         tri = corners[t]
-        x0, x1 = _cell_range(tri[:, 0].min(), tri[:, 0].max(), origin[0], cell, dims[0])
-        y0, y1 = _cell_range(tri[:, 1].min(), tri[:, 1].max(), origin[1], cell, dims[1])
-        z0, z1 = _cell_range(tri[:, 2].min(), tri[:, 2].max(), origin[2], cell, dims[2])
-        k = starts[t] if write else 0
+        x0, x1, y0, y1, z0, z1 = _box_range(tri, origin, cell, dims)
+        k = 0
         for x in range(x0, x1 + 1):
             cx = origin[0] + (x + 0.5) * cell
             for y in range(y0, y1 + 1):
                 cy = origin[1] + (y + 0.5) * cell
                 for z in range(z0, z1 + 1):
                     if _tri_box_overlap(tri, cx, cy, origin[2] + (z + 0.5) * cell, h):
-                        if write:
-                            voxel_of[k] = (x * dims[1] + y) * dims[2] + z
+                        if k < most:
+                            kept[t, k] = (x * dims[1] + y) * dims[2] + z
                         k += 1
-        if not write:
-            starts[t] = k
+        counts[t] = k
 
 
-@njit(cache=True, nogil=True)
-def _csr_by_voxel(voxel_of, starts, voxels):
-    """Counting sort of (voxel, triangle) pairs by voxel; triangles stay in ascending order within a voxel."""
-    offsets = np.zeros(voxels + 1, np.int32)  # int32 halves the largest array; records stay < 2**31
-    for v in voxel_of:
-        offsets[v + 1] += 1
-    for v in range(voxels):
-        offsets[v + 1] += offsets[v]
-    fill = offsets[:-1].copy()
-    tri_index = np.empty(len(voxel_of), np.int32)
-    for t in range(len(starts) - 1):
-        for k in range(starts[t], starts[t + 1]):
-            v = voxel_of[k]
-            tri_index[fill[v]] = t
-            fill[v] += 1
+@njit(cache=True, nogil=True, parallel=True)
+def _touch_listed(corners, origin, cell, dims, listed, at, voxels):
+    """_touch_kept's voxels of the triangles `listed`, all of them: those of listed[i] into voxels[at[i]:]."""
+    h = 0.5 * cell * (1.0 + _GROW)
+    for i in prange(len(listed)):
+        tri = corners[listed[i]]
+        x0, x1, y0, y1, z0, z1 = _box_range(tri, origin, cell, dims)
+        k = at[i]
+        for x in range(x0, x1 + 1):
+            cx = origin[0] + (x + 0.5) * cell
+            for y in range(y0, y1 + 1):
+                cy = origin[1] + (y + 0.5) * cell
+                for z in range(z0, z1 + 1):
+                    if _tri_box_overlap(tri, cx, cy, origin[2] + (z + 0.5) * cell, h):
+                        voxels[k] = (x * dims[1] + y) * dims[2] + z
+                        k += 1
+
+
+def _csr_by_voxel(counts, kept, more_at, more_voxels, voxels, parts):
+    """Counting sort of the (voxel, triangle) pairs by voxel; triangles stay in ascending order within a voxel.
+
+    Deterministic in parallel: range p of the voxels is counted, summed and filled by iteration p alone, which reads
+    every pair in triangle order and keeps those of its own voxels; no two iterations write the same element.
+    """
+    offsets = np.empty(voxels + 1, np.int32)  # int32 halves the largest array; records stay < 2**31
+    offsets[0] = 0
+    sums = np.zeros(parts, np.int64)
+    _count_by_voxel(counts, kept, more_at, more_voxels, offsets, sums)
+    starts = np.zeros(parts, np.int64)
+    np.cumsum(sums[:-1], out=starts[1:])
+    _starts_by_voxel(offsets, starts)
+    tri_index = np.empty(int(sums.sum()), np.int32)
+    _fill_by_voxel(counts, kept, more_at, more_voxels, offsets, tri_index, parts)
     return offsets, tri_index
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _count_by_voxel(counts, kept, more_at, more_voxels, offsets, sums):
+    """offsets[v + 1] = how many triangles list voxel v; sums[p]: their total over voxel range p. Each range is
+    zeroed by its own iteration (the pages of a fresh array are first touched in parallel)."""
+    parts = len(sums)
+    voxels = len(offsets) - 1
+    most = kept.shape[1]
+    for p in prange(parts):
+        v0 = p * voxels // parts
+        v1 = (p + 1) * voxels // parts
+        offsets[v0 + 1:v1 + 1] = 0
+        s = 0
+        more_i = 0
+        for t in range(len(counts)):
+            n = counts[t]
+            if n <= most:
+                for j in range(n):
+                    v = kept[t, j]
+                    if v >= v0 and v < v1:
+                        offsets[v + 1] += 1
+                        s += 1
+            else:
+                at = more_at[more_i]
+                more_i += 1
+                for j in range(n):
+                    v = more_voxels[at + j]
+                    if v >= v0 and v < v1:
+                        offsets[v + 1] += 1
+                        s += 1
+        sums[p] = s
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _starts_by_voxel(offsets, starts):
+    """Counts to starts, range by range: offsets[v + 1] becomes the position of voxel v's first triangle."""
+    parts = len(starts)
+    voxels = len(offsets) - 1
+    for p in prange(parts):
+        run = starts[p]
+        for i in range(p * voxels // parts + 1, (p + 1) * voxels // parts + 1):
+            c = offsets[i]
+            offsets[i] = run
+            run += c
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _fill_by_voxel(counts, kept, more_at, more_voxels, offsets, tri_index, parts):
+    """Each triangle into its voxels' lists, in triangle order; offsets[v + 1] moves from voxel v's start to its
+    end, which is voxel v + 1's start, so that offsets ends as the CSR offsets."""
+    voxels = len(offsets) - 1
+    most = kept.shape[1]
+    for p in prange(parts):
+        v0 = p * voxels // parts
+        v1 = (p + 1) * voxels // parts
+        more_i = 0
+        for t in range(len(counts)):
+            n = counts[t]
+            if n <= most:
+                for j in range(n):
+                    v = kept[t, j]
+                    if v >= v0 and v < v1:
+                        tri_index[offsets[v + 1]] = t
+                        offsets[v + 1] += 1
+            else:
+                at = more_at[more_i]
+                more_i += 1
+                for j in range(n):
+                    v = more_voxels[at + j]
+                    if v >= v0 and v < v1:
+                        tri_index[offsets[v + 1]] = t
+                        offsets[v + 1] += 1
