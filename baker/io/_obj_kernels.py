@@ -641,15 +641,27 @@ def _check_buffer(buf, bounds):
         raise ValueError("every chunk must start at the start of a line")
 
 
-def chunk_bounds(data: bytes, chunks: int) -> np.ndarray:
-    """Boundaries of `chunks` runs of whole lines of about equal size (data ends with a newline)."""
-    n = len(data)
-    out = np.empty(chunks + 1, np.int64)
+@njit(cache=True, nogil=True)
+def _chunk_bounds(buf, out):
+    n = len(buf)
+    chunks = len(out) - 1
     out[0] = 0
     for c in range(1, chunks):
-        j = data.find(b"\n", c * n // chunks)
-        out[c] = n if j < 0 else max(j + 1, int(out[c - 1]))
+        p = c * n // chunks
+        while p < n and buf[p] != 10:
+            p += 1
+        out[c] = n if p >= n else max(p + 1, out[c - 1])
     out[chunks] = n
+
+
+def chunk_bounds(buf: np.ndarray, chunks: int) -> np.ndarray:
+    """Boundaries of `chunks` runs of whole lines of about equal size (buf ends with a newline)."""
+    if not (isinstance(buf, np.ndarray) and buf.dtype == np.uint8 and buf.ndim == 1):
+        raise ValueError("buf must be a uint8 array")
+    if chunks < 1:
+        raise ValueError("at least one chunk")
+    out = np.empty(chunks + 1, np.int64)
+    _chunk_bounds(buf, out)
     return out
 
 

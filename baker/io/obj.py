@@ -33,6 +33,7 @@ without `vn` get baker.mesh.smooth_normals, grouped by `v` index.
 """
 from __future__ import annotations
 
+import os
 import re
 from pathlib import Path
 from typing import NamedTuple
@@ -532,11 +533,27 @@ def parse_mtl(path: Path, folder: Path, stats: dict) -> dict[str, Material]:
     return out
 
 
+def _statement_before(lines: list, f_idx: np.ndarray) -> np.ndarray:
+    """Per face, which of the statements at `lines` (sorted line numbers) comes last before it; -1: none."""
+    if not lines:
+        return np.full(len(f_idx), -1, np.int64)
+    return np.searchsorted(np.asarray(lines, np.int64), f_idx, "right") - 1
+
+
+def _per_triangle_ids(ids_of_face: np.ndarray, names: list, face_of_tri: np.ndarray) -> np.ndarray:
+    """ids_of_face[face_of_tri]; with one name every id is 0."""
+    if len(names) == 1:
+        return np.zeros(len(face_of_tri), np.int64)
+    return ids_of_face[face_of_tri]
+
+
 def _names_to_ids(state: np.ndarray, names: list[str], default: str):
     """Per-face index into `names` (-1 = before any; nondecreasing in file order) to compact ids in
     first-use order, and those names (a name used twice keeps one id)."""
     if len(state) == 0:
         return state, []
+    if state[0] == state[-1]:  # one statement (or none) before every face
+        return np.zeros(len(state), np.int64), [default if state[0] < 0 else names[state[0]]]
     run = np.flatnonzero(np.diff(state)) + 1
     used = state[np.r_[0, run]].tolist()
     remap = np.zeros(len(names) + 1, np.int64)
@@ -657,28 +674,36 @@ def _read_python(label: str, data: bytes, stats: dict) -> _Parsed:
 _CHUNK_BYTES = 1 << 20
 
 
-def _read_fast(label: str, data: bytes, stats: dict) -> _Parsed | None:
+def _read_fast(label: str, spare: np.ndarray, stats: dict) -> _Parsed | None:
     """The numba reader (baker.io._obj_kernels): the same result as _read_python for the files it reads, None
-    for the others (anything unusual, and every file with an error), which _read_python then reads or explains."""
+    for the others (anything unusual, and every file with an error), which _read_python then reads or explains.
+
+    spare: the file's bytes and one more (writable uint8 array): a missing last newline goes there, as
+    _normalise would append it."""
     from numba import get_num_threads
 
     from baker.io import _obj_kernels as K
 
+    raw = spare[:-1]
+    n = len(raw)
     normalised = False
-    if data.startswith(b"\xef\xbb\xbf") or not data.endswith(b"\n"):
-        data = _normalise(data)
+    if n == 0 or (n >= 3 and raw[0] == 0xEF and raw[1] == 0xBB and raw[2] == 0xBF):
+        buf = np.frombuffer(_normalise(raw.tobytes()), np.uint8)
         normalised = True
-    buf = np.frombuffer(data, np.uint8)
-    chunks = max(1, min(len(data) // _CHUNK_BYTES, 64 * get_num_threads()))
+    elif raw[-1] != 10:
+        buf = spare
+        buf[n] = 10
+    else:
+        buf = raw
+    chunks = max(1, min(len(buf) // _CHUNK_BYTES, 64 * get_num_threads()))
     if chunks > 1:
         chunks = max(chunks, 4 * get_num_threads())
-    bounds = K.chunk_bounds(data, chunks)
+    bounds = K.chunk_bounds(buf, chunks)
     counts = K.count_lines(buf, bounds)
     if counts[:, K.C_FLAG].any() and not normalised:
         # CR line ends, tabs, line continuations: the same lines once _normalise has rewritten them
-        data = _normalise(data)
-        buf = np.frombuffer(data, np.uint8)
-        bounds = K.chunk_bounds(data, chunks)
+        buf = np.frombuffer(_normalise(raw.tobytes()), np.uint8)
+        bounds = K.chunk_bounds(buf, chunks)
         counts = K.count_lines(buf, bounds)
     if counts[:, K.C_F].sum() == 0:
         return None
@@ -700,7 +725,7 @@ def _read_fast(label: str, data: bytes, stats: dict) -> _Parsed | None:
 
     ctrl = a["ctrl"]
     statements = _statements(
-        label, ((int(i), data[s:e].decode("utf-8", "replace")) for i, s, e in ctrl.tolist()), stats
+        label, ((int(i), buf[s:e].tobytes().decode("utf-8", "replace")) for i, s, e in ctrl.tolist()), stats
     )
     vcount = a["vcount"]
     colors = None
@@ -716,15 +741,34 @@ def _read_fast(label: str, data: bytes, stats: dict) -> _Parsed | None:
     return _Parsed(a["pos"], colors, a["uv"], a["nrm"], a["cv"], cvt, cvn, a["fcount"], a["fline"], *statements)
 
 
+def _read_file(path: Path) -> np.ndarray:
+    """The file's bytes and one spare byte, in a uint8 array. (numpy asks for huge pages for big arrays, which
+    makes first touching 50 MB about twice as fast as a bytes object's pages.)"""
+    with open(path, "rb", buffering=0) as f:
+        size = os.fstat(f.fileno()).st_size
+        buf = np.empty(size + 1, np.uint8)
+        view = memoryview(buf)
+        got = 0
+        while got < size:
+            k = f.readinto(view[got:size])
+            if not k:
+                break
+            got += k
+        rest = f.read()  # a file that grew since fstat: all of it, as read_bytes() reads it
+    if rest:
+        return np.frombuffer(buf[:got].tobytes() + rest + b"\0", np.uint8).copy()
+    return buf[: got + 1]
+
+
 def load_obj(path: Path, label: str, *, require_uvs: bool = False) -> Mesh:
     try:
-        data = path.read_bytes()
+        spare = _read_file(path)
     except OSError as exc:
         raise MeshError(f"{label}: cannot read file: {exc.strerror or exc}") from None
     stats: dict = {"format": "obj", "warnings": []}
-    parsed = _read_fast(label, data, stats)
+    parsed = _read_fast(label, spare, stats)
     if parsed is None:
-        parsed = _read_python(label, data, stats)
+        parsed = _read_python(label, spare[:-1].tobytes(), stats)
     positions, colors, uv, normals, cv, cvt, cvn, counts, f_idx = parsed[:9]
     obj_lines, obj_names, mat_lines, mat_names, mtllibs = parsed[9:]
     if colors is not None:
@@ -774,8 +818,7 @@ def load_obj(path: Path, label: str, *, require_uvs: bool = False) -> Mesh:
 
     # parts and materials from the statements before each face
     stem = path.stem or "mesh"
-    obj_state = np.searchsorted(np.asarray(obj_lines, np.int64), f_idx, "right") - 1
-    mesh_of_face, mesh_names = _names_to_ids(obj_state, obj_names, stem)
+    mesh_of_face, mesh_names = _names_to_ids(_statement_before(obj_lines, f_idx), obj_names, stem)
 
     folder = path.parent
     library: dict[str, Material] = {}
@@ -797,7 +840,7 @@ def load_obj(path: Path, label: str, *, require_uvs: bool = False) -> Mesh:
                     stats["warnings"].append(f"material library {lib!r} not found")
             continue
         library.update(parse_mtl(target, folder, stats))
-    mat_state = np.searchsorted(np.asarray(mat_lines, np.int64), f_idx, "right") - 1
+    mat_state = _statement_before(mat_lines, f_idx)
     if not mat_lines and len(library) == 1:
         only = next(iter(library))
         mat_names = [only]
@@ -824,8 +867,8 @@ def load_obj(path: Path, label: str, *, require_uvs: bool = False) -> Mesh:
         corner_normals=corner_normals,
         corner_colors=corner_colors,
         face_ids=face_of_tri,
-        mesh_ids=mesh_of_face[face_of_tri],
-        material_ids=mat_of_face[face_of_tri],
+        mesh_ids=_per_triangle_ids(mesh_of_face, mesh_names, face_of_tri),
+        material_ids=_per_triangle_ids(mat_of_face, used_mat_names, face_of_tri),
         mesh_names=mesh_names,
         materials=materials,
         source=str(path),

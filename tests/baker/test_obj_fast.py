@@ -50,7 +50,8 @@ def fast_result(data: bytes):
     """What the fast reader makes of the bytes: its parse, None where it gives up, or the statement error it
     raises (the Python reader's, from the same loop)."""
     try:
-        return obj._read_fast("x", data, {"format": "obj", "warnings": []})
+        spare = np.frombuffer(data + b"\0", np.uint8).copy()
+        return obj._read_fast("x", spare, {"format": "obj", "warnings": []})
     except MeshError as exc:
         return exc
 
@@ -363,11 +364,23 @@ def test_kernel_entry_points_check_their_input():
 
 
 def test_chunk_bounds_are_line_starts():
-    data = b"".join(b"v %d 0 0\n" % i for i in range(1000))
+    data = b"".join(b"v %d 0 0\n" % i for i in range(1000)) + b"v" + b"0" * 5000 + b" 0 0\n"
     for chunks in (1, 2, 7, 64, 5000):
-        b = K.chunk_bounds(data, chunks)
+        b = K.chunk_bounds(np.frombuffer(data, np.uint8), chunks)
         assert b[0] == 0 and b[-1] == len(data) and (np.diff(b) >= 0).all()
         inner = b[1:-1][(b[1:-1] > 0) & (b[1:-1] < len(data))]
         assert all(data[i - 1] == 10 for i in inner)
         counts = K.count_lines(np.frombuffer(data, np.uint8), b)
-        assert counts[:, K.C_V].sum() == 1000
+        assert counts[:, K.C_V].sum() == 1000 and counts[:, K.C_CTRL].sum() == 1
+
+
+def test_file_reading_keeps_every_byte(tmp_path):
+    """_read_file: the bytes read_bytes() gives, with the spare byte that a missing last newline uses."""
+    for data in (b"", b"v 0 0 0", b"v 0 0 0\n", bytes(range(256)) * 1000):
+        path = tmp_path / "r.obj"
+        path.write_bytes(data)
+        spare = obj._read_file(path)
+        assert spare[:-1].tobytes() == data and spare.dtype == np.uint8 and len(spare) == len(data) + 1
+    path.write_bytes(b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3")  # no last newline: read in place
+    assert read(path, True).triangle_count == 1
+    assert_same(read(path, True), read(path, False))
