@@ -306,8 +306,7 @@ def _csr_by_voxel(counts, kept, more_at, more_voxels, voxels, parts):
     Deterministic in parallel: range p of the voxels is counted, summed and filled by iteration p alone, which reads
     every pair in triangle order and keeps those of its own voxels; no two iterations write the same element.
     """
-    offsets = np.empty(voxels + 1, np.int32)  # int32 halves the largest array; records stay < 2**31
-    offsets[0] = 0
+    offsets = np.zeros(voxels + 1, np.int32)  # int32 halves the largest array; records stay < 2**31
     sums = np.zeros(parts, np.int64)
     _count_by_voxel(counts, kept, more_at, more_voxels, offsets, sums)
     starts = np.zeros(parts, np.int64)
@@ -320,15 +319,13 @@ def _csr_by_voxel(counts, kept, more_at, more_voxels, voxels, parts):
 
 @njit(cache=True, nogil=True, parallel=True)
 def _count_by_voxel(counts, kept, more_at, more_voxels, offsets, sums):
-    """offsets[v + 1] = how many triangles list voxel v; sums[p]: their total over voxel range p. Each range is
-    zeroed by its own iteration (the pages of a fresh array are first touched in parallel)."""
+    """offsets[v + 1] (zero on entry) = how many triangles list voxel v; sums[p]: their total over voxel range p."""
     parts = len(sums)
     voxels = len(offsets) - 1
     most = kept.shape[1]
     for p in prange(parts):
         v0 = p * voxels // parts
         v1 = (p + 1) * voxels // parts
-        offsets[v0 + 1:v1 + 1] = 0
         s = 0
         more_i = 0
         for t in range(len(counts)):
