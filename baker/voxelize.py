@@ -8,6 +8,12 @@ is exact by construction, and is simple to check against brute force.
 Resolution rule: voxels along the longest axis n = 0.85·sqrt(T), clamped to [8, 1024], which gives the seed's
 150 for 31k triangles and keeps about three triangles per occupied voxel on surface meshes. The total voxel count
 is then capped at MAX_VOXELS (the dense offsets array must fit the memory budget).
+
+Built in parallel, with the same result for any number of threads: the corners are gathered per range of
+triangles; one SAT pass per triangle (each writes only its own row) counts its voxels and keeps the first
+_KEEP of them, and the few triangles with more are listed again into their own slices; the counting sort by
+voxel then runs per range of voxels, each range counted, turned into starts and filled by one iteration that
+reads every (triangle, voxel) pair in triangle order, so each voxel lists its triangles in ascending order.
 """
 from __future__ import annotations
 
@@ -15,7 +21,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, prange
+from numba import get_num_threads, njit, prange
 
 from .raycast import build_records
 
@@ -95,8 +101,8 @@ def voxelize(positions: np.ndarray, triangles: np.ndarray, resolution: int | Non
         hi = corners.max(axis=(0, 1))
     origin, cell, dims = grid_shape(lo, hi, resolution or resolution_for(T))
     # One SAT pass keeps each triangle's first _KEEP voxels; the few triangles that touch more are listed again.
-    counts = np.empty(T, np.int32)  # at most MAX_VOXELS each
-    kept = np.empty((T, _KEEP), np.int32)  # voxel ids < MAX_VOXELS = 2**24
+    counts = np.empty(T, np.int32)  # int32: grid_shape keeps the grid near MAX_VOXELS = 2**24 voxels
+    kept = np.empty((T, _KEEP), np.int32)
     _touch_kept(corners, origin, cell, dims, counts, kept)
     if int(counts.sum(dtype=np.int64)) >= 2**31:
         raise ValueError("too many voxel records; lower the grid resolution")
@@ -110,13 +116,11 @@ def voxelize(positions: np.ndarray, triangles: np.ndarray, resolution: int | Non
     return Grid(origin, float(cell), dims, offsets, tri_index, build_records(corners))
 
 
-_KEEP = 8  # voxels per triangle that the first pass keeps (94% of the 1.3M-triangle sphere's touch at most 4)
+_KEEP = 8  # voxels per triangle that the first pass keeps (the 1.3M-triangle sphere's touch at most 7)
 
 
 def _parts(n: int, most: int = 64) -> int:
     """How many ranges a parallel kernel splits its work into: one per thread (results do not depend on it)."""
-    from numba import get_num_threads
-
     return max(1, min(get_num_threads(), most, n))
 
 
