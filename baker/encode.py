@@ -221,8 +221,10 @@ def _adler32_rows(rows):
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _png_rows_float(img, channels, maxval, thresholds, start, grid, filt):
-    """(H, W*C) float32 -> (H, 1 + W*C*bytes) filtered PNG scanlines. Parallel over bands of rows."""
+def _png_rows_float(img, channels, maxval, thresholds, start, grid, filt, above, last):
+    """(H, W*C) float32 -> (H, 1 + W*C*bytes) filtered PNG scanlines, and each band's Adler-32. Parallel over
+    bands of rows. above: the raw bytes of the row above row 0 (zeros for a whole image; a streamed band gets
+    its predecessor's last row); the raw bytes of the last row are written into `last`."""
     h, n = img.shape
     bps = 2 if maxval > 255 else 1
     rb = n * bps
@@ -234,6 +236,8 @@ def _png_rows_float(img, channels, maxval, thresholds, start, grid, filt):
         y0 = band * _ROW_BAND
         y1 = min(h, y0 + _ROW_BAND)
         prev = np.zeros(rb, np.uint8)
+        if y0 == 0:
+            prev[:] = above
         cur = np.empty(rb, np.uint8)
         q = np.empty(n, np.int32)
         for y in range(max(0, y0 - 1), y1):
@@ -249,6 +253,8 @@ def _png_rows_float(img, channels, maxval, thresholds, start, grid, filt):
                     cur[i] = q[i]
             if y >= y0:
                 _filter_row(cur, prev, out[y], bpp, filt)
+            if y == h - 1:
+                last[:] = cur
             prev, cur = cur, prev
         adlers[band] = _adler32_rows(out[y0:y1])  # while the band is still in cache
     return out, adlers
@@ -439,7 +445,9 @@ def _quantiser(bitdepth: int, colorspace: str):
 def _png_parts_from_float(img: np.ndarray, bitdepth: int, colorspace: str) -> list:
     h, w, c = img.shape
     maxval, thresholds, start, grid = _quantiser(bitdepth, colorspace)
-    kernel_out = _png_rows_float(img.reshape(h, w * c), c, maxval, thresholds, start, grid, _FILTER)
+    row_bytes = w * c * (bitdepth // 8)
+    kernel_out = _png_rows_float(img.reshape(h, w * c), c, maxval, thresholds, start, grid, _FILTER,
+                                 np.zeros(row_bytes, np.uint8), np.empty(row_bytes, np.uint8))
     return _png_parts(kernel_out, w, h, bitdepth, c, colorspace == "srgb")
 
 
@@ -461,7 +469,7 @@ class PngStream:
         self.out, self.width, self.height, self.channels = out, width, height, channels
         self.bitdepth = bitdepth
         self._quant = _quantiser(bitdepth, colorspace)
-        self._prev = None  # the last float row written: the filter of the next band's first row needs it
+        self._above = np.zeros(width * channels * (bitdepth // 8), np.uint8)  # raw bytes of the last row written
         self._tail = b""  # the last 32 KiB of scanline bytes: primes the next band's deflate
         self._adler = 1
         self.rows = 0
@@ -476,21 +484,20 @@ class PngStream:
             raise ValueError(f"rows must be (n, {self.width}, {self.channels}); got shape {img.shape}")
         if not (self.rows + n <= self.height):
             raise ValueError(f"{self.rows + n} rows written to a PNG of height {self.height}")
-        block = img if self._prev is None else np.concatenate([self._prev, img])
         maxval, thresholds, start, grid = self._quant
-        scanlines, _ = _png_rows_float(block.reshape(len(block), -1), self.channels, maxval, thresholds, start,
-                                       grid, _FILTER)
-        if self._prev is not None:
-            scanlines = scanlines[1:]
-        flat = memoryview(np.ascontiguousarray(scanlines).reshape(-1))
-        self._adler = adler32_combine(self._adler, int(_adler32_rows(scanlines)), len(flat))
+        last = np.empty_like(self._above)
+        scanlines, adlers = _png_rows_float(img.reshape(n, -1), self.channels, maxval, thresholds, start, grid,
+                                            _FILTER, self._above, last)
+        self._above = last
+        flat = memoryview(scanlines.reshape(-1))
+        band_adler = _combine_band_adlers(adlers, n, scanlines.shape[1])
+        self._adler = adler32_combine(self._adler, band_adler, len(flat))
         first = self.rows == 0
         self.rows += n
         last = self.rows == self.height
         for part in _idat_chunks(flat, self._adler if last else None, self._tail, first=first):
             self.out.write(part)
         self._tail = bytes(flat[-_WINDOW:]) if len(flat) >= _WINDOW else (self._tail + bytes(flat))[-_WINDOW:]
-        self._prev = img[-1:].copy()
         if last:
             self.out.write(_chunk(b"IEND", b""))
 

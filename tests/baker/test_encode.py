@@ -220,8 +220,10 @@ def test_kernel_band_checksums_combine_to_zlibs_adler32(shape):
     img = random_image(rng, *shape)
     h, w, c = shape
     for maxval in (255, 65535):
+        row_bytes = w * c * (2 if maxval > 255 else 1)
         scanlines, adlers = encode._png_rows_float(
-            img.reshape(h, w * c), c, maxval, encode._NO_TABLE_F, encode._NO_TABLE_I, 0.0, encode._FILTER
+            img.reshape(h, w * c), c, maxval, encode._NO_TABLE_F, encode._NO_TABLE_I, 0.0, encode._FILTER,
+            np.zeros(row_bytes, np.uint8), np.empty(row_bytes, np.uint8)
         )
         combined = encode._combine_band_adlers(adlers, h, scanlines.shape[1])
         assert combined == zlib.adler32(scanlines.tobytes())
@@ -376,8 +378,10 @@ def test_every_filter_the_kernel_knows_decodes_right(filt):
     for bits, channels in ((8, 3), (16, 4), (16, 1)):
         img = random_image(rng, 9, 11, channels)
         h, w, c = img.shape
+        row_bytes = w * c * bits // 8
         rows = encode._png_rows_float(
-            img.reshape(h, w * c), c, MAXVAL[bits], encode._NO_TABLE_F, encode._NO_TABLE_I, 0.0, filt
+            img.reshape(h, w * c), c, MAXVAL[bits], encode._NO_TABLE_F, encode._NO_TABLE_I, 0.0, filt,
+            np.zeros(row_bytes, np.uint8), np.empty(row_bytes, np.uint8)
         )
         assert set(rows[0][:, 0].tolist()) == {filt}
         data = b"".join(encode._png_parts(rows, w, h, bits, c, False))
