@@ -674,6 +674,11 @@ def _read_python(label: str, data: bytes, stats: dict) -> _Parsed:
 _CHUNK_BYTES = 1 << 20
 
 
+def _normalised(raw: np.ndarray) -> np.ndarray:
+    """_normalise's bytes in a writable array (the kernels are compiled for writable arrays only)."""
+    return np.frombuffer(bytearray(_normalise(raw.tobytes())), np.uint8)
+
+
 def _read_fast(label: str, spare: np.ndarray, stats: dict) -> _Parsed | None:
     """The numba reader (baker.io._obj_kernels): the same result as _read_python for the files it reads, None
     for the others (anything unusual, and every file with an error), which _read_python then reads or explains.
@@ -688,7 +693,7 @@ def _read_fast(label: str, spare: np.ndarray, stats: dict) -> _Parsed | None:
     n = len(raw)
     normalised = False
     if n == 0 or (n >= 3 and raw[0] == 0xEF and raw[1] == 0xBB and raw[2] == 0xBF):
-        buf = np.frombuffer(_normalise(raw.tobytes()), np.uint8)
+        buf = _normalised(raw)
         normalised = True
     elif raw[-1] != 10:
         buf = spare
@@ -702,7 +707,7 @@ def _read_fast(label: str, spare: np.ndarray, stats: dict) -> _Parsed | None:
     counts = K.count_lines(buf, bounds)
     if counts[:, K.C_FLAG].any() and not normalised:
         # CR line ends, tabs, line continuations: the same lines once _normalise has rewritten them
-        buf = np.frombuffer(_normalise(raw.tobytes()), np.uint8)
+        buf = _normalised(raw)
         bounds = K.chunk_bounds(buf, chunks)
         counts = K.count_lines(buf, bounds)
     if counts[:, K.C_F].sum() == 0:
@@ -758,6 +763,15 @@ def _read_file(path: Path) -> np.ndarray:
     if rest:
         return np.frombuffer(buf[:got].tobytes() + rest + b"\0", np.uint8).copy()
     return buf[: got + 1]
+
+
+def warm_up() -> None:
+    """Compile (or load from NUMBA_CACHE_DIR) the fast reader's kernels with a tiny file held in memory, so that
+    the first OBJ a process reads pays no compile: every kernel, a slow number and a missing last newline."""
+    text = b"v 0 0 0\nv 1 0 0.30000000000000004\nv 0 1 0\nvt 0 0\nvn 0 0 1\no part\nf 1/1/1 2/1/1 -1/1/1"
+    spare = np.frombuffer(text + b"\0", np.uint8).copy()
+    if _read_fast("warm-up", spare, {"format": "obj", "warnings": []}) is None:
+        raise AssertionError("the OBJ warm-up file did not go through the fast reader")
 
 
 def load_obj(path: Path, label: str, *, require_uvs: bool = False) -> Mesh:

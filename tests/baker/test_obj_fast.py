@@ -384,3 +384,9 @@ def test_file_reading_keeps_every_byte(tmp_path):
     path.write_bytes(b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3")  # no last newline: read in place
     assert read(path, True).triangle_count == 1
     assert_same(read(path, True), read(path, False))
+
+
+def test_warm_up_runs_every_kernel():
+    obj.warm_up()
+    for kernel in (K._chunk_bounds, K._count_lines, K._parse_lines, K._collect_slow):
+        assert kernel.signatures, kernel
