@@ -120,6 +120,7 @@ def estimate_memory(low: Mesh, high: Mesh, settings: BakeSettings, *, streamed: 
     streamed: PNG maps go to their files band by band (bake_files), so only EXR maps, the miss and fragment
     images and the coverage masks are held whole; `fill` needs every image whole.
     """
+    from .maps import accumulated
     from .voxelize import resolution_for
 
     t, w, h = high.triangle_count, *settings.size
@@ -131,14 +132,9 @@ def estimate_memory(low: Mesh, high: Mesh, settings: BakeSettings, *, streamed: 
     grid = voxels * 4 + t * (96 + 4 * 3 + 8 * 3 + 8)
     if any(m in OCCLUSION_MAPS for m in settings.maps):
         grid += t * 300  # the occlusion BVH: nodes, links, parents, leaf triangles, and its build's scratch
-    from .maps import accumulated
-
     whole = settings.fill or not streamed
-    kept = 0
-    for m in settings.maps:
-        channels = 1 if m == "miss" else 3
-        if whole or m in ("miss", "fragments") or map_format(settings, m)[0] == "exr":
-            kept += channels
+    kept = sum(1 if m == "miss" else 3 for m in settings.maps
+               if whole or m in ("miss", "fragments") or map_format(settings, m)[0] == "exr")
     images = w * h * (4 * kept + 2)  # + the covered and missed masks
     sub = int(round(math.sqrt(settings.samples)))
     channels = 4 + 3 * len(accumulated(settings.maps))
