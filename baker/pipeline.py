@@ -677,6 +677,9 @@ def warm_up() -> None:
                           ao_rays=2, fallback="nearest"),
              BakeSettings(size=8, front=0.1, back=0.1, bitangent="per-vertex", tangents="per-triangle",
                           maps=every_map, ao_rays=2)]
+    from .io import obj
+
+    obj.warm_up()  # the OBJ reader's kernels: on an empty cache they compile for seconds on the first file
     with tempfile.TemporaryDirectory(prefix="meshbake-warm-up-") as tmp:
         for settings in runs:
             result = bake(quad, quad, settings)

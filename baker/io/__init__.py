@@ -1,9 +1,9 @@
 """Mesh input: `load_mesh(path)` reads OBJ, glTF 2.0 (.gltf, .glb), USD (.usd, .usda, .usdc, .usdz, through
 usd-core), FBX (through ufbx), and through trimesh PLY, STL, OFF.
 
-Each format has its own module, imported only when a file of that format is read: `obj` and `gltf`
-need numpy alone (no trimesh, numba or Pillow), `other` imports trimesh, `images` imports Pillow
-only when a texture is decoded. Every bad input raises `baker.errors.MeshError` with a message that
+Each format has its own module, imported only when a file of that format is read: `gltf` needs numpy
+alone, `obj` numpy and numba (its fast reader's kernels, `_obj_kernels`; never trimesh), `other` imports
+trimesh, `images` imports Pillow only when a texture is decoded. Every bad input raises `baker.errors.MeshError` with a message that
 names the file and the problem.
 
 Every reader returns a `baker.mesh.Mesh` with:
