@@ -72,7 +72,7 @@ def test_redis_restart_loses_no_queued_job(pg_url, own_redis, tmp_path, make_sta
                        storage=str(tmp_path / "shared"))
     api = stack.api()
     # Each bake's first attempt pauses 8 s (the test-only hook): the first is surely running while Redis restarts.
-    stack.worker("worker", env={"MESHBAKE_TEST_HOOK": "stall:8"})
+    worker = stack.worker("worker", env={"MESHBAKE_TEST_HOOK": "stall:8"})
     stack.wait_warm(api, 1)
     with api.client() as c:
         ids = [submit(c, spot_low, spot_high, {**SMALL, "seed": i}).json()["id"] for i in range(3)]
@@ -95,7 +95,8 @@ def test_redis_restart_loses_no_queued_job(pg_url, own_redis, tmp_path, make_sta
         assert [j["status"] for j in done] == ["succeeded"] * 4, [(j["status"], j["error"]) for j in done]
         assert all(j["attempts"] == 1 for j in done)
         assert c.get("/readyz").status_code == 200
-    assert "re-sent the messages" in api.log()
+    # The API and the worker both run the reconciler; whichever holds the period's lock makes the pass.
+    assert "re-sent the messages" in api.log() + worker.log()
 
 
 @pytest.mark.redis
