@@ -180,22 +180,11 @@ def _parse_float(buf, q):
     return _NUM, (-x if neg else x), q
 
 
-@njit(cache=True, nogil=True)
-def _parse_float_digits(buf, q):
-    """_parse_float for every token: significant digits counted without leading and trailing zeros, exponents."""
-    neg = False
-    b = buf[q]
-    if b == 45:
-        neg = True
-        q += 1
-    elif b == 43:
-        q += 1
-    m = 0  # significant digits so far, without the trailing zeros counted in pz
-    nd = 0  # digits in m
-    pz = 0  # zeros after the last nonzero digit, not yet multiplied into m
-    fd = 0  # digits after the dot
-    digits = 0
-    many = False
+@njit(cache=True, nogil=True, inline="always")
+def _digit_run(buf, q, m, nd, pz, digits, many):
+    """Read the run of decimal digits at buf[q] into the significand state of _parse_float_digits: m and its
+    digit count nd, the trailing zeros pz not yet multiplied in, all digits seen, and `many` once m would pass
+    _MAX_DIGITS. Returns the state and the position after the run."""
     while True:
         d = np.int64(buf[q]) - 48
         if d < 0 or d > 9:
@@ -214,27 +203,31 @@ def _parse_float_digits(buf, q):
             m = m * 10 + d
             nd += 1
         q += 1
+    return q, m, nd, pz, digits, many
+
+
+@njit(cache=True, nogil=True)
+def _parse_float_digits(buf, q):
+    """_parse_float for every token: significant digits counted without leading and trailing zeros, exponents."""
+    neg = False
+    b = buf[q]
+    if b == 45:
+        neg = True
+        q += 1
+    elif b == 43:
+        q += 1
+    m = 0  # significant digits so far, without the trailing zeros counted in pz
+    nd = 0  # digits in m
+    pz = 0  # zeros after the last nonzero digit, not yet multiplied into m
+    fd = 0  # digits after the dot
+    digits = 0
+    many = False
+    q, m, nd, pz, digits, many = _digit_run(buf, q, m, nd, pz, digits, many)
     if buf[q] == 46:
         q += 1
-        while True:
-            d = np.int64(buf[q]) - 48
-            if d < 0 or d > 9:
-                break
-            digits += 1
-            fd += 1
-            if d == 0:
-                if nd > 0:
-                    pz += 1
-            elif nd + pz + 1 > _MAX_DIGITS:
-                many = True
-            else:
-                while pz > 0:
-                    m *= 10
-                    pz -= 1
-                    nd += 1
-                m = m * 10 + d
-                nd += 1
-            q += 1
+        before = digits
+        q, m, nd, pz, digits, many = _digit_run(buf, q, m, nd, pz, digits, many)
+        fd = digits - before
     if digits == 0:
         return _BAD, np.nan, q
     e = 0

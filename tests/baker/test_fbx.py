@@ -12,6 +12,7 @@ from baker.errors import MeshError
 from baker.io import load_mesh
 from baker.pipeline import bake
 from baker.settings import BakeSettings
+from tests.scenes import FBX_HEAD
 from tests.baker.test_bake import angles, texel_centre_points
 
 pytest.importorskip("ufbx", reason="ufbx is not installed (pip install 'meshbake[fbx]')")
@@ -72,24 +73,7 @@ def test_assimp_ascii_fbx_is_read_in_centimetres_and_bakes_like_the_obj(spot_obj
 # A hand-written ASCII FBX 7.4 (the smallest file ufbx and Autodesk's SDK accept): one quad and one triangle under a
 # node that is translated, turned 90 degrees about Y and scaled by 2, in a file whose unit is the metre
 # (UnitScaleFactor 100), two UV sets and two materials.
-HAND = """; FBX 7.4.0 project file
-FBXHeaderExtension:  {
-    FBXHeaderVersion: 1003
-    FBXVersion: 7400
-}
-GlobalSettings:  {
-    Version: 1000
-    Properties70:  {
-        P: "UpAxis", "int", "Integer", "",1
-        P: "UpAxisSign", "int", "Integer", "",1
-        P: "FrontAxis", "int", "Integer", "",2
-        P: "FrontAxisSign", "int", "Integer", "",1
-        P: "CoordAxis", "int", "Integer", "",0
-        P: "CoordAxisSign", "int", "Integer", "",1
-        P: "UnitScaleFactor", "double", "Number", "",100
-    }
-}
-Objects:  {
+HAND = FBX_HEAD + """Objects:  {
     Geometry: 1001, "Geometry::board", "Mesh" {
         Vertices: *15 {
             a: 0,0,0,1,0,0,1,1,0,0,1,0,2,0,0
