@@ -277,3 +277,32 @@ def _smooth(positions: np.ndarray, triangles: np.ndarray, face_n: np.ndarray) ->
         sub[zero[t]] = np.broadcast_to(fn[:, None, :], sub.shape)[zero[t]]
         sm[t] = sub
     return sm
+
+
+def finish_parts(label: str, path, *, positions: list, triangles: list, uvs: list, normals: list, face_ids: list,
+                 mesh_ids: list, material_ids: list, mesh_names: list[str], materials: list[Material],
+                 stats: dict, polygons: int, ngons: int, require_uvs: bool, no_uvs: str) -> Mesh:
+    """finish() for a reader that gathers its meshes part by part (FBX, USD): per-part arrays are joined, and a
+    part without UVs or normals is given as its corner count (UVs 0, normals NaN: recomputed by finish).
+    no_uvs: what the file lacks, for the error when require_uvs and no part has UVs."""
+
+    def corners(parts, width, fill):
+        return np.concatenate([x.astype(np.float64) if isinstance(x, np.ndarray)
+                               else np.full((x, 3, width), fill) for x in parts])
+
+    corner_uvs = corner_normals = None
+    uv_missing = 0
+    if any(isinstance(x, np.ndarray) for x in uvs):
+        corner_uvs = corners(uvs, 2, 0.0)
+        uv_missing = int(sum(x for x in uvs if not isinstance(x, np.ndarray)))
+    elif require_uvs:
+        raise MeshError(f"{label}: {no_uvs}; the low-poly mesh needs UVs to bake into. Unwrap it and export again.")
+    if any(isinstance(x, np.ndarray) for x in normals):
+        corner_normals = corners(normals, 3, np.nan)
+    stats["polygons"] = polygons
+    stats["ngons_triangulated"] = ngons
+    return finish(label, positions=np.concatenate(positions), triangles=np.concatenate(triangles),
+                  corner_uvs=corner_uvs, corner_normals=corner_normals, face_ids=np.concatenate(face_ids),
+                  mesh_ids=np.concatenate(mesh_ids), material_ids=np.concatenate(material_ids),
+                  mesh_names=mesh_names, materials=materials, source=str(path), stats=stats,
+                  require_uvs=require_uvs, uv_missing=uv_missing)

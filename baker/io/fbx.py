@@ -172,7 +172,6 @@ def _assemble(path, label, arrays, meta, *, require_uvs, uv_set) -> Mesh:
     mesh_names: list[str] = []
     materials: list[Material] = []
     material_index: dict[str, int] = {}
-    have_uv = have_n = False
     offset = faces_before = total = ngons = skipped = 0
     for pi, part in enumerate(meta["parts"]):
         if not part["visible"]:
@@ -226,7 +225,6 @@ def _assemble(path, label, arrays, meta, *, require_uvs, uv_set) -> Mesh:
             if ui.min() < 0 or ui.max() >= len(a["uv"]):
                 raise MeshError(f"{label}: {what}: a UV index points past the UV values")
             uvs.append(a["uv"][ui])
-            have_uv = True
         else:
             uvs.append(len(tri))
         if "normal" in a:
@@ -236,7 +234,6 @@ def _assemble(path, label, arrays, meta, *, require_uvs, uv_set) -> Mesh:
             normal_m = np.linalg.inv(m3) if abs(det) > 0 else m3.T
             with np.errstate(invalid="ignore", over="ignore"):
                 normals.append(a["normal"][ni] @ normal_m)  # row vectors: n' = n · M^-1 = (M^-T n)^T
-            have_n = True
         else:
             normals.append(len(tri))
         fm = a["face_material"][poly][tri_face]
@@ -259,37 +256,11 @@ def _assemble(path, label, arrays, meta, *, require_uvs, uv_set) -> Mesh:
     if skipped:
         stats["parts_skipped"] = skipped
 
-    def corners(parts, width, fill):
-        return np.concatenate([x if isinstance(x, np.ndarray) else np.full((x, 3, width), fill) for x in parts])
-
-    corner_uvs = corner_normals = None
-    uv_missing = 0
-    if have_uv:
-        corner_uvs = corners(uvs, 2, 0.0)
-        uv_missing = int(sum(x for x in uvs if not isinstance(x, np.ndarray)))
-    elif require_uvs:
-        raise MeshError(f"{label}: the FBX meshes have no UV coordinates (no UV set); the low-poly mesh needs UVs "
-                        "to bake into. Unwrap it and export again.")
-    if have_n:
-        corner_normals = corners(normals, 3, np.nan)
-    stats["polygons"] = faces_before
-    stats["ngons_triangulated"] = ngons
-    return _common.finish(
-        label,
-        positions=np.concatenate(positions),
-        triangles=np.concatenate(triangles),
-        corner_uvs=corner_uvs,
-        corner_normals=corner_normals,
-        face_ids=np.concatenate(face_ids),
-        mesh_ids=np.concatenate(mesh_ids),
-        material_ids=np.concatenate(material_ids),
-        mesh_names=mesh_names,
-        materials=materials,
-        source=str(path),
-        stats=stats,
-        require_uvs=require_uvs,
-        uv_missing=uv_missing,
-    )
+    return _common.finish_parts(
+        label, path, positions=positions, triangles=triangles, uvs=uvs, normals=normals, face_ids=face_ids,
+        mesh_ids=mesh_ids, material_ids=material_ids, mesh_names=mesh_names, materials=materials, stats=stats,
+        polygons=faces_before, ngons=ngons, require_uvs=require_uvs,
+        no_uvs="the FBX meshes have no UV coordinates (no UV set)")
 
 
 if __name__ == "__main__":  # the child process: python -m baker.io.fbx SRC OUT.npz [UV_SET]

@@ -163,8 +163,6 @@ def load_usd(path: Path, label: str, *, require_uvs: bool = False, uv_set: str |
     materials: list[Material] = []
     material_index: dict[str, int] = {}
     default_material = None
-    have_uv = have_n = False
-    uv_missing = 0
     offset = faces_before = 0
     total_tris = 0
     ngons = 0
@@ -247,7 +245,6 @@ def load_usd(path: Path, label: str, *, require_uvs: bool = False, uv_set: str |
                 vals = np.asarray(flat, np.float64).reshape(-1, 2)
                 uv = _per_corner(vals, pv.GetInterpolation(), counts, corner_vertex, label,
                                  f"{what} primvar {pv.GetPrimvarName()!r}")[tri_corner]
-                have_uv = True
         elif uv_set is not None:
             listed = ", ".join(repr(n) for n in names) or "none"
             raise MeshError(f"{label}: {what} has no UV set {uv_set!r} (its texture coordinate primvars: {listed})")
@@ -268,7 +265,6 @@ def load_usd(path: Path, label: str, *, require_uvs: bool = False, uv_set: str |
                 nrm = _per_corner(vals, n_interp, counts, corner_vertex, label, f"{what} normals")[tri_corner]
                 with np.errstate(invalid="ignore", over="ignore"):
                     nrm = nrm @ normal_m  # row vectors: n' = n · (M^-1)^T
-                have_n = True
 
         # materials: subsets first, then the mesh's own binding
         mat_of_face = np.full(F, -1, np.int64)
@@ -305,34 +301,8 @@ def load_usd(path: Path, label: str, *, require_uvs: bool = False, uv_set: str |
     if skipped:
         stats["parts_skipped"] = skipped
 
-    def corners(parts, width, fill):
-        return np.concatenate([x.astype(np.float64) if isinstance(x, np.ndarray)
-                               else np.full((x, 3, width), fill) for x in parts])
-
-    corner_uvs = corner_normals = None
-    if have_uv:
-        corner_uvs = corners(uvs, 2, 0.0)
-        uv_missing = int(sum(x for x in uvs if not isinstance(x, np.ndarray)))
-    elif require_uvs:
-        raise MeshError(f"{label}: the USD meshes have no UV coordinates (a texCoord2f primvar such as "
-                        "primvars:st); the low-poly mesh needs UVs to bake into. Unwrap it and export again.")
-    if have_n:
-        corner_normals = corners(normals, 3, np.nan)
-    stats["polygons"] = faces_before
-    stats["ngons_triangulated"] = ngons
-    return _common.finish(
-        label,
-        positions=np.concatenate(positions),
-        triangles=np.concatenate(triangles),
-        corner_uvs=corner_uvs,
-        corner_normals=corner_normals,
-        face_ids=np.concatenate(face_ids),
-        mesh_ids=np.concatenate(mesh_ids),
-        material_ids=np.concatenate(material_ids),
-        mesh_names=mesh_names,
-        materials=materials,
-        source=str(path),
-        stats=stats,
-        require_uvs=require_uvs,
-        uv_missing=uv_missing,
-    )
+    return _common.finish_parts(
+        label, path, positions=positions, triangles=triangles, uvs=uvs, normals=normals, face_ids=face_ids,
+        mesh_ids=mesh_ids, material_ids=material_ids, mesh_names=mesh_names, materials=materials, stats=stats,
+        polygons=faces_before, ngons=ngons, require_uvs=require_uvs,
+        no_uvs="the USD meshes have no UV coordinates (a texCoord2f primvar such as primvars:st)")
