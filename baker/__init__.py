@@ -2,14 +2,39 @@
 
 Imports are lazy so that `meshbake --help` and the service's API process never pay for numba.
 """
+import hashlib
 import os
-
-# numba reads this at import; set it before anything imports numba.
-os.environ.setdefault(
-    "NUMBA_CACHE_DIR", os.path.join(os.path.expanduser("~"), ".cache", "meshbake", "numba")
-)
+import sys
 
 __version__ = "0.1.0"
+
+
+def _kernel_cache_dir(base: str, root: str = os.path.dirname(os.path.abspath(__file__))) -> str:
+    """base/src-<hash of the package's sources under root>.
+
+    numba checks a cached kernel against its own file only, but kernels inline helpers from other modules
+    (every cast inlines raycast's intersector): after an upgrade that changed only raycast.py, occlusion.py's
+    cached kernels would run the old intersector on the new records. One folder per version of the sources
+    rules that out; each holds a few MB.
+    """
+    digest = hashlib.sha1(__version__.encode())
+    for folder, subfolders, files in os.walk(root):
+        subfolders[:] = sorted(d for d in subfolders if d != "__pycache__")
+        for name in sorted(files):
+            if name.endswith(".py"):
+                path = os.path.join(folder, name)
+                digest.update(os.path.relpath(path, root).encode() + b"\0")
+                with open(path, "rb") as f:
+                    digest.update(f.read())
+    leaf = "src-" + digest.hexdigest()[:16]
+    return base if os.path.basename(os.path.normpath(base)) == leaf else os.path.join(base, leaf)
+
+
+# numba reads this at import, and our kernels' caches are made when their modules are imported: set it first.
+os.environ["NUMBA_CACHE_DIR"] = _kernel_cache_dir(
+    os.environ.get("NUMBA_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache", "meshbake", "numba"))
+if "numba" in sys.modules:  # imported before us (a test runner, a notebook): tell its config too
+    sys.modules["numba"].config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]
 
 _LAZY = {
     "bake": "baker.pipeline",
