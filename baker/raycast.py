@@ -1,4 +1,5 @@
-"""Stage 3 and 4: the seed's precomputed triangle records, their intersector, and the voxel walks of both ray rules.
+"""Stage 3 and 4: precomputed triangle records (the seed's plane test, Baldwin–Weber barycentrics), their intersector,
+and the voxel walks of both ray rules.
 
 Both rules share one walk (`_start`, `_visit`, `_advance`): a 3D DDA over the grid that visits voxels in order of
 entry t and stops once the next voxel's entry t is beyond the best hit so far.
@@ -21,9 +22,12 @@ RULES = {"outside-in": 0, "nearest": 1}
 _BARY_EPS = 1e-9  # hits this far outside an edge still count, so shared edges leave no cracks
 _MISS = -1
 
-# Record layout, one row of 12 float64 per triangle (the seed's struct voxel_triangle):
-# plane (nx, ny, nz, d); I1, I2 the two dominant axes; P0, P1 vertex 0 on those axes; InvU1, U2, CU, CV.
-R_NX, R_NY, R_NZ, R_D, R_I1, R_I2, R_P0, R_P1, R_INVU1, R_U2, R_CU, R_CV = range(12)
+# Record layout, one row of 12 float64 per triangle: the plane normal n = e1 × e2 (unnormalised), vertex 0, and
+# the two rows E1 = (e2 × n)/|n|², E2 = (n × e1)/|n|² that map a point q of the plane to its barycentrics
+# b1 = E1·(q − v0), b2 = E2·(q − v0): Baldwin and Weber's triangle-space transform. The seed's record projected
+# onto the two dominant axes instead; picking those axes per triangle cost a fifth of the cast (measured on
+# both benchmark pairs), and measuring from v0 keeps the test translation-invariant.
+R_NX, R_NY, R_NZ, R_V0X, R_V0Y, R_V0Z, R_E1X, R_E1Y, R_E1Z, R_E2X, R_E2Y, R_E2Z = range(12)
 
 
 def build_records(corners: np.ndarray) -> np.ndarray:
@@ -40,36 +44,25 @@ def build_records(corners: np.ndarray) -> np.ndarray:
 def _build_records(corners, rec):
     for t in prange(corners.shape[0]):
         v = corners[t]
-        e1 = (v[1, 0] - v[0, 0], v[1, 1] - v[0, 1], v[1, 2] - v[0, 2])
-        e2 = (v[2, 0] - v[0, 0], v[2, 1] - v[0, 1], v[2, 2] - v[0, 2])
-        nx = e1[1] * e2[2] - e1[2] * e2[1]
-        ny = e1[2] * e2[0] - e1[0] * e2[2]
-        nz = e1[0] * e2[1] - e1[1] * e2[0]
-        # Project away the normal's dominant axis (first of equals, as argmax); the other two in cyclic order.
-        drop = 0
-        if abs(ny) > abs(nx):
-            drop = 1
-        if abs(nz) > max(abs(nx), abs(ny)):
-            drop = 2
-        i1 = (drop + 1) % 3
-        i2 = (drop + 2) % 3
-        if abs(e1[i1]) < abs(e1[i2]):  # |U1| >= |V1|: InvU1 is finite for every non-degenerate triangle
-            i1, i2 = i2, i1
-        u1, v1, u2, v2 = e1[i1], e1[i2], e2[i1], e2[i2]
-        inv_cross = 1.0 / (u1 * v2 - v1 * u2)
+        ax, ay, az = v[1, 0] - v[0, 0], v[1, 1] - v[0, 1], v[1, 2] - v[0, 2]  # e1
+        bx, by, bz = v[2, 0] - v[0, 0], v[2, 1] - v[0, 1], v[2, 2] - v[0, 2]  # e2
+        nx = ay * bz - az * by
+        ny = az * bx - ax * bz
+        nz = ax * by - ay * bx
+        inv = 1.0 / (nx * nx + ny * ny + nz * nz)  # inf for a degenerate triangle: caught below
         rec[t, R_NX] = nx
         rec[t, R_NY] = ny
         rec[t, R_NZ] = nz
-        rec[t, R_D] = -(nx * v[0, 0] + ny * v[0, 1] + nz * v[0, 2])
-        rec[t, R_I1] = i1
-        rec[t, R_I2] = i2
-        rec[t, R_P0] = v[0, i1]
-        rec[t, R_P1] = v[0, i2]
-        rec[t, R_INVU1] = 1.0 / u1
-        rec[t, R_U2] = u2
-        rec[t, R_CU] = v1 * inv_cross
-        rec[t, R_CV] = u1 * inv_cross
-        finite = True
+        rec[t, R_V0X] = v[0, 0]
+        rec[t, R_V0Y] = v[0, 1]
+        rec[t, R_V0Z] = v[0, 2]
+        rec[t, R_E1X] = (by * nz - bz * ny) * inv
+        rec[t, R_E1Y] = (bz * nx - bx * nz) * inv
+        rec[t, R_E1Z] = (bx * ny - by * nx) * inv
+        rec[t, R_E2X] = (ny * az - nz * ay) * inv
+        rec[t, R_E2Y] = (nz * ax - nx * az) * inv
+        rec[t, R_E2Z] = (nx * ay - ny * ax) * inv
+        finite = inv < math.inf
         for k in range(12):
             finite = finite and abs(rec[t, k]) < math.inf
         if not finite:  # NaN fails every comparison in the intersector: never hit
@@ -82,31 +75,31 @@ def _intersect(records, r, ox, oy, oz, dx, dy, dz, t_lo, t_hi, t_best):
     """Ray o + t·d against record r, for t in [t_lo, t_hi] and below t_best.
 
     Returns (t, b1, b2), t NaN on a miss; b1, b2 weigh vertices 1 and 2. The tests run on quantities scaled by
-    |n·d|, so the one division happens only for a hit (measured: a third of the cast was divisions). The two
-    dominant axes are picked with 0/1 masks, not branches: each triangle has its own axes, and branches on them
-    mispredict (measured: 5x slower per test).
+    |n·d|, so the one division happens only for a hit (measured: a third of the cast was divisions).
     """
     nx = records[r, R_NX]
     ny = records[r, R_NY]
     nz = records[r, R_NZ]
+    wx = ox - records[r, R_V0X]
+    wy = oy - records[r, R_V0Y]
+    wz = oz - records[r, R_V0Z]
     den = nx * dx + ny * dy + nz * dz
-    num = -(nx * ox + ny * oy + nz * oz + records[r, R_D])
+    num = -(nx * wx + ny * wy + nz * wz)
     if den < 0.0:
         den = -den
         num = -num
     # num = t·den with den > 0: every range check on t becomes one on num. NaN fails them all.
     if not (den > 0.0 and num >= t_lo * den and num <= t_hi * den and num < t_best * den):
         return math.nan, 0.0, 0.0
-    a1 = records[r, R_I1]
-    a2 = records[r, R_I2]
-    o1 = ox * (a1 == 0.0) + oy * (a1 == 1.0) + oz * (a1 == 2.0)
-    d1 = dx * (a1 == 0.0) + dy * (a1 == 1.0) + dz * (a1 == 2.0)
-    o2 = ox * (a2 == 0.0) + oy * (a2 == 1.0) + oz * (a2 == 2.0)
-    d2 = dx * (a2 == 0.0) + dy * (a2 == 1.0) + dz * (a2 == 2.0)
-    pu = (o1 - records[r, R_P0]) * den + num * d1  # (hit − v0) on axis I1, times den
-    pv = (o2 - records[r, R_P1]) * den + num * d2
-    b2 = records[r, R_CV] * pv - records[r, R_CU] * pu
-    b1 = (pu - b2 * records[r, R_U2]) * records[r, R_INVU1]
+    # (hit − v0)·den = w·den + num·d, mapped by the two rows
+    e1x = records[r, R_E1X]
+    e1y = records[r, R_E1Y]
+    e1z = records[r, R_E1Z]
+    e2x = records[r, R_E2X]
+    e2y = records[r, R_E2Y]
+    e2z = records[r, R_E2Z]
+    b1 = den * (e1x * wx + e1y * wy + e1z * wz) + num * (e1x * dx + e1y * dy + e1z * dz)
+    b2 = den * (e2x * wx + e2y * wy + e2z * wz) + num * (e2x * dx + e2y * dy + e2z * dz)
     eps = _BARY_EPS * den
     if (b1 >= -eps) & (b2 >= -eps) & (b1 + b2 <= den + eps):
         inv = 1.0 / den
