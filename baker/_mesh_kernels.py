@@ -51,3 +51,50 @@ def smooth_normals_kernel(positions, triangles):
             for c in range(3):
                 out[t, k, c] = vertex[v, c] / length if length > 0.0 else 0.0
     return out
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def face_check_kernel(positions, triangles, zero_rel2, most, bits):
+    """One pass over the faces, no (T, 3, 3) temporaries. Returns
+    - the unnormalised face normals e1 × e2 (T, 3);
+    - which faces have zero area: |n|² <= zero_rel2·|e1|²·|e2|² (collinear corners, up to rounding);
+    - which other faces share a hash bucket with more than `most` others: a superset of every copy of a face listed
+      more than `most` times, since all copies of one face (the same indices in the same cyclic order) fall in one
+      bucket. Counts saturate at 255 in 2**bits one-byte buckets; the count runs on one thread.
+    """
+    t_count = triangles.shape[0]
+    normals = np.empty((t_count, 3))
+    zero = np.empty(t_count, np.bool_)
+    keys = np.empty(t_count, np.int64)
+    mask = np.uint64((1 << bits) - 1)
+    for t in prange(t_count):
+        i, j, k = triangles[t, 0], triangles[t, 1], triangles[t, 2]
+        a = positions[i]
+        b = positions[j]
+        c = positions[k]
+        ux, uy, uz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+        vx, vy, vz = c[0] - a[0], c[1] - a[1], c[2] - a[2]
+        nx = uy * vz - uz * vy
+        ny = uz * vx - ux * vz
+        nz = ux * vy - uy * vx
+        normals[t, 0] = nx
+        normals[t, 1] = ny
+        normals[t, 2] = nz
+        uu = ux * ux + uy * uy + uz * uz
+        vv = vx * vx + vy * vy + vz * vz
+        zero[t] = nx * nx + ny * ny + nz * nz <= zero_rel2 * (uu * vv)
+        if j < i and j <= k:  # rotate so that the smallest index leads, keeping the winding
+            i, j, k = j, k, i
+        elif k < i and k < j:
+            i, j, k = k, i, j
+        h = np.uint64(i) * np.uint64(0x9E3779B97F4A7C15) ^ np.uint64(j) * np.uint64(0xC2B2AE3D27D4EB4F) \
+            ^ np.uint64(k) * np.uint64(0x165667B19E3779F9)
+        keys[t] = np.int64((h ^ (h >> np.uint64(29))) & mask)
+    counts = np.zeros(1 << bits, np.uint8)
+    for t in range(t_count):
+        if not zero[t] and counts[keys[t]] < 255:
+            counts[keys[t]] += 1
+    crowded = np.empty(t_count, np.bool_)
+    for t in prange(t_count):
+        crowded[t] = not zero[t] and counts[keys[t]] > most
+    return normals, zero, crowded

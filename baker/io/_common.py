@@ -6,6 +6,8 @@ counts zero-area UV triangles, fills normals and builds the Mesh with its stats.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from baker.errors import MeshError
@@ -14,15 +16,6 @@ from baker.mesh import Material, Mesh, smooth_normals
 # A triangle whose corner-0 angle has a sine below this has zero area up to float64 rounding
 # (exactly collinear corners, repeated corners), not merely a thin triangle.
 ZERO_AREA_REL = 1e-12
-
-
-def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of (N, 3) arrays; several times faster than np.cross on big arrays."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape), np.result_type(a, b))
-    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
-    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
-    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-    return out
 
 
 def rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -153,22 +146,22 @@ def finish(
     if triangles.min() < 0 or triangles.max() >= len(positions):  # readers check; this is a backstop
         raise MeshError(f"{label}: a triangle refers to a vertex that does not exist")
 
-    # degenerate triangles: zero area, which includes repeated indices (a zero-length edge)
-    P = np.take(positions, triangles, axis=0)  # np.take gathers rows ~3x faster than fancy indexing
-    e1 = P[:, 1] - P[:, 0]
-    e2 = P[:, 2] - P[:, 0]
-    del P
-    n = cross(e1, e2)
+    # degenerate triangles: zero area, which includes repeated indices (a zero-length edge).
     # |n| = |e1| |e2| sin(angle at corner 0): zero up to rounding means the corners are collinear
-    drop = rowdot(n, n) <= ZERO_AREA_REL**2 * (rowdot(e1, e1) * rowdot(e2, e2))
-    del e1, e2
+    # The same pass puts the faces in hash buckets: only faces in a bucket of more than MAX_COPIES can be copies
+    # that `duplicates` drops, and most meshes have none, so its sort runs on few faces or none.
+    from baker._mesh_kernels import face_check_kernel
+
+    bits = int(min(26, max(12, math.ceil(math.log2(len(triangles))) + 2)))  # about 4 buckets per face
+    n, drop, crowded = face_check_kernel(np.ascontiguousarray(positions), np.ascontiguousarray(triangles, np.int64),
+                                         ZERO_AREA_REL**2, MAX_COPIES, bits)
     dropped = int(drop.sum())
     stats["degenerate_dropped"] = dropped
     if dropped:
         warnings_.append(f"{dropped:,} degenerate triangles (zero area or repeated vertices) dropped")
         if dropped == len(triangles):
             raise MeshError(f"{label}: all {dropped:,} triangles are degenerate (zero area); nothing to bake")
-    dup = duplicates(triangles, ~drop, (corner_uvs, corner_normals, corner_colors), (mesh_ids, material_ids))
+    dup = duplicates(triangles, crowded, (corner_uvs, corner_normals, corner_colors), (mesh_ids, material_ids))
     duplicated = int(dup.sum()) if dup is not None else 0
     stats["duplicates_dropped"] = duplicated
     if duplicated:

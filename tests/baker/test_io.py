@@ -1059,3 +1059,56 @@ def test_readers_do_not_import_trimesh_or_pillow(meshes):
     )
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+# ----------------------------------------------------------------------------- duplicate faces, by brute force
+
+def _brute_duplicates(triangles, keep_mask, most):
+    """Copies past the first of each face (same cyclic order) listed more than `most` times, by counting."""
+    seen: dict[tuple, list[int]] = {}
+    for t, (a, b, c) in enumerate(triangles.tolist()):
+        if keep_mask[t]:
+            rot = min((a, b, c), (b, c, a), (c, a, b))
+            seen.setdefault(rot, []).append(t)
+    out = np.zeros(len(triangles), bool)
+    for ts in seen.values():
+        if len(ts) > most:
+            out[ts[1:]] = True
+    return out
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_duplicate_faces_match_counting(seed):
+    """finish() drops exactly the copies past the first of faces listed more than MAX_COPIES times (rotations are
+    the same face, the reversed winding another; degenerate faces are dropped and never count)."""
+    from baker.io._common import MAX_COPIES, finish
+
+    rng = np.random.default_rng(seed)
+    positions = rng.normal(size=(60, 3))
+    tris = [rng.choice(60, 3, replace=False) for _ in range(400)]
+    tris += [[7, 7, 8]] * (MAX_COPIES + 3)  # a repeated degenerate face: dropped as degenerate
+    for copies in (MAX_COPIES, MAX_COPIES + 1, 3 * MAX_COPIES):  # at, just over and far over the limit
+        face = rng.choice(60, 3, replace=False)
+        for k in range(copies):
+            tris.append(np.roll(face, k % 3))
+            if k % 4 == 0:
+                tris.append(face[::-1])
+    tris = np.array(tris, np.int64)[rng.permutation(len(tris))]
+    degenerate = np.array([len(set(t)) < 3 for t in tris.tolist()])
+    want = _brute_duplicates(tris, ~degenerate, MAX_COPIES)
+    mesh = finish("test", positions=positions, triangles=tris)
+    assert want.sum() > 0
+    assert mesh.stats["duplicates_dropped"] == want.sum()
+    assert mesh.stats["degenerate_dropped"] == degenerate.sum()
+    assert np.array_equal(mesh.triangles, tris[~degenerate & ~want])
+
+
+def test_crowded_buckets_hold_every_copy_even_with_few_buckets():
+    from baker._mesh_kernels import face_check_kernel
+
+    rng = np.random.default_rng(3)
+    tris = np.array([rng.choice(1000, 3, replace=False) for _ in range(3000)] + [[5, 6, 7]] * 9 + [[6, 7, 5]] * 3)
+    positions = rng.normal(size=(1000, 3))
+    for bits, most_crowded in ((4, len(tris)), (20, 100)):  # 16 buckets: nearly all crowded; 2**20: few
+        _, zero, crowded = face_check_kernel(positions, tris.astype(np.int64), 1e-24, 8, bits)
+        assert not zero.any() and crowded[-12:].all() and crowded.sum() <= most_crowded
