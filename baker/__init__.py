@@ -31,8 +31,10 @@ def _kernel_cache_dir(base: str, root: str = os.path.dirname(os.path.abspath(__f
 
 
 # numba reads this at import, and our kernels' caches are made when their modules are imported: set it first.
+# SOURCES names this version of the sources (the daemon's socket is keyed by it too).
 os.environ["NUMBA_CACHE_DIR"] = _kernel_cache_dir(
     os.environ.get("NUMBA_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache", "meshbake", "numba"))
+SOURCES = os.path.basename(os.environ["NUMBA_CACHE_DIR"])
 if "numba" in sys.modules:  # imported before us (a test runner, a notebook): tell its config too
     sys.modules["numba"].config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]
 

@@ -8,8 +8,8 @@ and working folder over a Unix socket, and streams back the output and the exit 
 - Opt-in: nothing starts a daemon but `meshbake daemon start`. `--no-daemon` or MESHBAKE_DAEMON=0 bypass one.
 - One bake at a time: a client that finds the daemon busy bakes in its own process instead.
 - Private: the socket lives in a 0700 folder, is 0600, and the daemon checks the peer's uid.
-- Keyed by interpreter, package folder and version, so an upgrade or another virtual environment never talks
-  to a stale daemon. It exits after `--idle` seconds without a request (default 15 minutes).
+- Keyed by interpreter, package folder, version and sources, so an upgrade, an edit or another virtual
+  environment never talks to a stale daemon. It exits after `--idle` seconds without a request (default 15 minutes).
 - Canceling the client (Ctrl-C, a killed CI step) closes the socket, which cancels the bake.
 """
 from __future__ import annotations
@@ -28,11 +28,11 @@ DEFAULT_IDLE = 900.0
 
 
 def socket_path() -> str:
-    from . import __version__
+    from . import SOURCES, __version__
 
     base = os.environ.get("XDG_RUNTIME_DIR") or os.path.join(os.path.expanduser("~"), ".cache")
     folder = os.path.join(base, "meshbake")
-    key = f"{sys.executable}|{os.path.dirname(os.path.abspath(__file__))}|{__version__}|{PROTOCOL}"
+    key = f"{sys.executable}|{os.path.dirname(os.path.abspath(__file__))}|{__version__}|{SOURCES}|{PROTOCOL}"
     return os.path.join(folder, f"bakerd-{hashlib.sha1(key.encode()).hexdigest()[:12]}.sock")
 
 
