@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from baker.io import load_mesh
-from baker.mesh import smooth_normals
+from baker.mesh import Mesh, smooth_normals
 
 
 @pytest.mark.parametrize("name", ["spot_low", "spot_high"])
@@ -30,3 +30,16 @@ def test_smooth_normals_of_an_icosphere_are_radial():
 def test_out_of_range_indices_are_refused():
     with pytest.raises(ValueError):
         smooth_normals(np.zeros((3, 3)), np.array([[0, 1, 3]]))
+
+
+def test_bounds_cover_only_the_vertices_that_triangles_use():
+    rng = np.random.default_rng(5)
+    positions = rng.normal(size=(50, 3))
+    positions[7] = [100.0, -100.0, 100.0]  # an unused vertex far away must not count
+    triangles = np.array([t for t in rng.integers(0, 50, (40, 3)).tolist() if 7 not in t], np.int32)
+    lo, hi = Mesh(positions, triangles, np.zeros((len(triangles), 3, 3), np.float32)).bounds()
+    used = sorted({i for t in triangles.tolist() for i in t})
+    assert np.array_equal(lo, [min(positions[i][k] for i in used) for k in range(3)])
+    assert np.array_equal(hi, [max(positions[i][k] for i in used) for k in range(3)])
+    everything = Mesh(positions, np.arange(48, dtype=np.int32).reshape(16, 3), np.zeros((16, 3, 3), np.float32))
+    assert np.array_equal(everything.bounds()[1], positions[:48].max(axis=0))
