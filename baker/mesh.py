@@ -62,7 +62,8 @@ class Mesh:
         used = np.zeros(len(self.positions), bool)
         used[self.triangles] = True  # a mask, not np.unique: 0.22 s -> 0.02 s per call on 1.3M triangles
         points = self.positions if used.all() or not len(self.triangles) else self.positions[used]
-        return points.min(axis=0), points.max(axis=0)
+        # column by column: numpy's axis-0 reduction of an (N, 3) array is several times slower
+        return (np.array([points[:, k].min() for k in range(3)]), np.array([points[:, k].max() for k in range(3)]))
 
     def diagonal(self) -> float:
         lo, hi = self.bounds()
