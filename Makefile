@@ -13,12 +13,16 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 
+# compileall: an editable install has no byte-code, and where PYTHONDONTWRITEBYTECODE is set every command
+# would compile our modules from source again (0.1 s of each CLI start, measured).
 $(VENV)/.installed: pyproject.toml | $(BIN)/python
 	$(BIN)/pip install --quiet -e .
+	$(BIN)/python -m compileall -q baker api service
 	touch $@
 
 $(VENV)/.dev-installed: pyproject.toml | $(BIN)/python
 	$(BIN)/pip install --quiet -e '.[dev]'
+	$(BIN)/python -m compileall -q baker api service
 	touch $@ $(VENV)/.installed
 
 install: $(VENV)/.installed

@@ -192,6 +192,12 @@ def main(argv=None) -> int:
     ap.add_argument("--no-daemon", action="store_true", help="skip the runs served by a warm bake daemon")
     ap.add_argument("--big", action="store_true", help="also run the 8192² memory case")
     args = ap.parse_args(argv)
+    # Byte-code for our own modules, as `pip install` writes it: where PYTHONDONTWRITEBYTECODE is set, each cold
+    # command would otherwise compile 26 modules from source (measured: 0.1 s), which no installed copy does.
+    import compileall
+
+    for package in ("baker", "api", "service"):
+        compileall.compile_dir(str(ROOT / package), quiet=1)
     rows = []
     daemon_env = None
     if not args.no_daemon:
