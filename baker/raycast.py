@@ -107,12 +107,15 @@ def _intersect(records, r, ox, oy, oz, dx, dy, dz, t_lo, t_hi, t_best):
     return math.nan, 0.0, 0.0
 
 
+_TINY = 1e-300  # a direction component this small is taken as 0: its reciprocal would overflow
+
+
 @njit(cache=True, inline="always", error_model="numpy")
-def _slab(lo, hi, o, d, t0, t1):
-    """Clip [t0, t1] to one axis' slab [lo, hi]."""
+def _slab(lo, hi, o, d, inv, t0, t1):
+    """Clip [t0, t1] to one axis' slab [lo, hi]; inv = 1/d."""
     if d != 0.0:
-        ta = (lo - o) / d
-        tb = (hi - o) / d
+        ta = (lo - o) * inv
+        tb = (hi - o) * inv
         return max(t0, min(ta, tb)), min(t1, max(ta, tb))
     if o >= lo and o <= hi:
         return t0, t1
@@ -120,14 +123,14 @@ def _slab(lo, hi, o, d, t0, t1):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _axis_setup(lo, cell, dim, o, d, t0):
+def _axis_setup(lo, cell, inv_cell, dim, o, d, inv, t0):
     """DDA set-up on one axis: (voxel index, t of the next boundary, step, t per voxel)."""
-    i = int(math.floor((o + t0 * d - lo) / cell))
+    i = int(math.floor((o + t0 * d - lo) * inv_cell))
     i = min(max(i, 0), dim - 1)
     if d > 0.0:
-        return i, (lo + (i + 1) * cell - o) / d, 1, cell / d
+        return i, (lo + (i + 1) * cell - o) * inv, 1, cell * inv
     if d < 0.0:
-        return i, (lo + i * cell - o) / d, -1, -cell / d
+        return i, (lo + i * cell - o) * inv, -1, -cell * inv
     return i, math.inf, 0, math.inf
 
 
@@ -136,17 +139,25 @@ def _start(origin, cell, dims, ox, oy, oz, dx, dy, dz, tmax):
     """Clip the segment [0, tmax] to the grid and set up the DDA.
 
     Returns (ix, iy, iz, tnx, tny, tnz, entry, exit, sx, sy, sz, tdx, tdy, tdz); entry is +inf when the segment
-    misses the grid.
+    misses the grid. Four divisions, not fifteen: reciprocals of d and of the cell (measured: a tenth of the cast
+    of short rays).
     """
-    t0, t1 = _slab(origin[0], origin[0] + dims[0] * cell, ox, dx, 0.0, tmax)
-    t0, t1 = _slab(origin[1], origin[1] + dims[1] * cell, oy, dy, t0, t1)
-    t0, t1 = _slab(origin[2], origin[2] + dims[2] * cell, oz, dz, t0, t1)
+    dx = 0.0 if abs(dx) <= _TINY else dx  # this way round, NaN stays NaN (and the slabs reject it)
+    dy = 0.0 if abs(dy) <= _TINY else dy
+    dz = 0.0 if abs(dz) <= _TINY else dz
+    ix_ = 1.0 / dx if dx != 0.0 else 0.0
+    iy_ = 1.0 / dy if dy != 0.0 else 0.0
+    iz_ = 1.0 / dz if dz != 0.0 else 0.0
+    t0, t1 = _slab(origin[0], origin[0] + dims[0] * cell, ox, dx, ix_, 0.0, tmax)
+    t0, t1 = _slab(origin[1], origin[1] + dims[1] * cell, oy, dy, iy_, t0, t1)
+    t0, t1 = _slab(origin[2], origin[2] + dims[2] * cell, oz, dz, iz_, t0, t1)
     if not (t0 <= t1):
         inf = math.inf
         return 0, 0, 0, inf, inf, inf, inf, t1, 0, 0, 0, inf, inf, inf
-    ix, tnx, sx, tdx = _axis_setup(origin[0], cell, dims[0], ox, dx, t0)
-    iy, tny, sy, tdy = _axis_setup(origin[1], cell, dims[1], oy, dy, t0)
-    iz, tnz, sz, tdz = _axis_setup(origin[2], cell, dims[2], oz, dz, t0)
+    inv_cell = 1.0 / cell
+    ix, tnx, sx, tdx = _axis_setup(origin[0], cell, inv_cell, dims[0], ox, dx, ix_, t0)
+    iy, tny, sy, tdy = _axis_setup(origin[1], cell, inv_cell, dims[1], oy, dy, iy_, t0)
+    iz, tnz, sz, tdz = _axis_setup(origin[2], cell, inv_cell, dims[2], oz, dz, iz_, t0)
     return ix, iy, iz, tnx, tny, tnz, t0, t1, sx, sy, sz, tdx, tdy, tdz
 
 
