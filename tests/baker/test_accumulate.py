@@ -15,7 +15,8 @@ def random_fragments(rng, n, texels, first):
     return Fragments(texel, area, np.zeros(n, np.int32), np.zeros((n, 2), np.float32))
 
 
-@pytest.mark.parametrize("n, texels, maps, first", [(10, 7, 0, 0), (200_000, 5000, 2, 300), (150_000, 64, 1, 0)])
+@pytest.mark.parametrize("n, texels, maps, first", [(10, 7, 0, 0), (200_000, 5000, 2, 300), (150_000, 64, 1, 0),
+                                                   (2_500_000, 40_000, 0, 0)])  # the last: bounds from a sample
 def test_accumulate_equals_ordered_add_at_bit_for_bit(n, texels, maps, first):
     rng = np.random.default_rng(n)
     frags = random_fragments(rng, n, texels, first)
