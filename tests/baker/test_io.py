@@ -1107,7 +1107,8 @@ def test_crowded_buckets_hold_every_copy_even_with_few_buckets():
     from baker._mesh_kernels import face_check_kernel
 
     rng = np.random.default_rng(3)
-    tris = np.array([rng.choice(1000, 3, replace=False) for _ in range(3000)] + [[5, 6, 7]] * 9 + [[6, 7, 5]] * 3)
+    tris = [rng.choice(1000, 3, replace=False) for _ in range(3000)]
+    tris = np.array(tris + [[5, 6, 7]] * 9 + [[6, 7, 5]] * 3)
     positions = rng.normal(size=(1000, 3))
     for bits, most_crowded in ((4, len(tris)), (20, 100)):  # 16 buckets: nearly all crowded; 2**20: few
         _, zero, crowded = face_check_kernel(positions, tris.astype(np.int64), 1e-24, 8, bits)
