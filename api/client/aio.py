@@ -88,11 +88,13 @@ class AsyncClient:
         return await self._retrying(what, once)
 
     # ------------------------------------------------------------------ the API
-    async def submit(self, low: str | os.PathLike, high: str | os.PathLike, *, cage: str | os.PathLike | None = None,
+    async def submit(self, low: str | os.PathLike, high: str | os.PathLike | None, *,
+               cage: str | os.PathLike | None = None,
                settings: BakeSettings | Mapping[str, Any] | None = None, webhook_url: str | None = None,
                idempotency_key: str | None = None) -> Bake:
         """Upload a bake; returns it as queued (or succeeded at once, from the server's cache). An OBJ or .gltf
-        is sent in a zip with the files it names (see uploads.py). Raises OSError for a file it cannot read."""
+        is sent in a zip with the files it names (see uploads.py). high may be None with settings match "name":
+        low then holds both the _low and the _high parts. Raises OSError for a file it cannot read."""
         key = idempotency_key or new_idempotency_key()
         field = settings_field(settings, webhook_url)
         uploads = prepare(low, high, cage)

@@ -57,8 +57,11 @@ def add_arguments(command: str, parser: argparse.ArgumentParser) -> None:
         parser.description = ("Upload a low/high pair to a meshbake server, follow the bake, and download every "
                               "output into OUTDIR. Takes the options of `meshbake bake`. With --manifest, bakes "
                               "every pair of a TOML or JSON manifest, --parallel at once, into OUTDIR/<name>/.")
-        parser.add_argument("low", nargs="?", metavar="LOW", help="low-poly mesh with UVs (OBJ, glTF, GLB): the bake target")
-        parser.add_argument("high", nargs="?", metavar="HIGH", help="high-poly mesh (OBJ, glTF, GLB): the detail to bake")
+        parser.add_argument("low", nargs="?", metavar="LOW",
+                            help="low-poly mesh with UVs (OBJ, glTF, GLB, FBX, USD): the bake target")
+        parser.add_argument("high", nargs="?", metavar="HIGH",
+                            help="high-poly mesh (OBJ, glTF, GLB, FBX, USD): the detail to bake; with --match name it "
+                                 "may be left out when LOW holds both the _low and the _high parts")
         parser.add_argument("-o", "--output", metavar="OUTDIR", help="folder for the maps and report "
                             "(required unless --no-wait)")
         parser.add_argument("--cage", metavar="CAGE", help="cage mesh: the low-poly mesh with pushed-out vertices")
@@ -238,8 +241,11 @@ def _submit(args, prog: str) -> int:
         if args.low or args.high:
             raise _Usage("give LOW HIGH or --manifest, not both")
         return _submit_manifest(args, prog, settings)
-    if not (args.low and args.high):
+    if not args.low:
         raise _Usage("give LOW and HIGH (or --manifest FILE)")
+    if not args.high and settings.match != "name":
+        raise _Usage("give LOW and HIGH; HIGH may be left out only with --match name, when LOW holds both the _low "
+                     "and the _high parts")
     if not args.no_wait and not args.output:
         raise _Usage("-o/--output OUTDIR is required (or --no-wait)")
     with Client(**_connection(args, prog)) as client:

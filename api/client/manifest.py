@@ -9,7 +9,7 @@ TOML (or the same shape in JSON):
     [[bakes]]
     name = "spot"              # optional: the low file's stem; the bake's outputs go to OUTDIR/<name>/
     low = "spot/spot_low.obj"  # paths are relative to the manifest's folder
-    high = "spot/spot_high.obj"
+    high = "spot/spot_high.obj"  # optional with match = "name": then low holds the _low and _high parts
     cage = "spot/spot_cage.obj"  # optional
     settings = { size = 2048, maps = ["normal", "ao"] }
 
@@ -40,7 +40,7 @@ class ManifestError(ValueError):
 class Entry:
     name: str
     low: Path
-    high: Path
+    high: Path | None  # None: low holds both sides (match name)
     cage: Path | None
     settings: BakeSettings
     webhook_url: str | None = None
@@ -104,9 +104,9 @@ def load(path: str | Path, base: dict | None = None, webhook_url: str | None = N
         for role in ("low", "high", "cage"):
             value = item.get(role)
             if value is None:
-                if role != "cage":
-                    raise ManifestError(f"{where}: {role} is required: a mesh file")
-                files[role] = None
+                if role == "low":
+                    raise ManifestError(f"{where}: low is required: a mesh file")
+                files[role] = None  # high may be left out with match = "name": checked with the settings below
                 continue
             if not isinstance(value, str) or not value:
                 raise ManifestError(f"{where}: {role} must be a file path")
@@ -134,5 +134,8 @@ def load(path: str | Path, base: dict | None = None, webhook_url: str | None = N
             settings = BakeSettings.model_validate(values)
         except ValidationError as exc:
             raise ManifestError(f"{where} ({name}): {_settings_errors(exc)}") from None
+        if files["high"] is None and settings.match != "name":
+            raise ManifestError(f"{where} ({name}): high is required: a mesh file (it may be left out only with "
+                                'match = "name", when low holds both the _low and the _high parts)')
         entries.append(Entry(name, files["low"], files["high"], files["cage"], settings, hook, item))
     return entries

@@ -3,6 +3,8 @@ import json
 from datetime import datetime
 from pathlib import Path
 
+import pytest
+
 from .conftest import HIGH, LOW, connect, meshbake
 from .test_submit import jobs, pixels
 
@@ -114,3 +116,16 @@ def test_a_refused_bake_in_a_manifest_is_reported_and_exits_2(farm, key, tmp_pat
     assert good["status"] == "succeeded"
     assert notes_result["status"] == "refused" and "is not a file meshbake reads" in notes_result["detail"]
     assert len(jobs(farm, key)) == 1
+
+
+def test_a_manifest_entry_without_high_needs_match_name(tmp_path):
+    from api.client.manifest import ManifestError, load
+
+    (tmp_path / "one.fbx").write_bytes(b"; FBX 7.4.0 project file\n")
+    manifest = tmp_path / "bakes.toml"
+    manifest.write_text('[[bakes]]\nlow = "one.fbx"\n')
+    with pytest.raises(ManifestError, match='high is required.*match = "name"'):
+        load(manifest)
+    manifest.write_text('[[bakes]]\nlow = "one.fbx"\nsettings = { match = "name" }\n')
+    (entry,) = load(manifest)
+    assert entry.low == tmp_path / "one.fbx" and entry.high is None and entry.settings.match == "name"

@@ -6,6 +6,7 @@ import sys
 
 import numpy as np
 import png
+import pytest
 
 from api.client import Bake, Client
 from api.client.cli import ProgressDisplay
@@ -201,3 +202,34 @@ def test_progress_is_a_bar_on_a_terminal_and_lines_in_a_log(farm, key):
     assert "\r" not in log.getvalue()
     assert lines[:2] == ["bake x: queued", "bake x: running"] and lines[-1] == "bake x: succeeded"
     assert "bake x: 100% done" in lines
+
+
+def test_submit_one_file_with_match_name_bakes_like_its_two_halves(farm, key, tmp_path):
+    """`meshbake submit ONE.fbx --match name`: the file's _low and _high parts are the two sides. The reference is
+    the local bake of the same two parts as two files."""
+    pytest.importorskip("ufbx", reason="ufbx is not installed (pip install 'meshbake[fbx]')")
+    from baker.io import load_mesh
+    from tests.scenes import fbx_text
+
+    low, high = load_mesh(LOW), load_mesh(HIGH)
+    parts = {"hi": (high.positions, high.triangles, None), "lo": (low.positions, low.triangles, low.corner_uvs)}
+    (tmp_path / "spot.fbx").write_bytes(fbx_text(parts, [("spot_high", "hi"), ("spot_low", "lo")]))
+    (tmp_path / "spot_low.fbx").write_bytes(fbx_text({"lo": parts["lo"]}, [("spot_low", "lo")]))
+    (tmp_path / "spot_high.fbx").write_bytes(fbx_text({"hi": parts["hi"]}, [("spot_high", "hi")]))
+    options = ["--size", "128", *FAST]
+
+    refused = meshbake("submit", tmp_path / "spot.fbx", "-o", tmp_path / "x", *options, *connect(farm, key))
+    assert refused.returncode == 2 and "--match name" in refused.stderr, refused.stderr
+    remote = meshbake("submit", tmp_path / "spot.fbx", "-o", tmp_path / "remote", *options, "--match", "name",
+                      *connect(farm, key))
+    assert remote.returncode == 0, remote.stderr
+    local = meshbake("bake", tmp_path / "spot_low.fbx", tmp_path / "spot_high.fbx", "-o", tmp_path / "local",
+                     *options, "--no-daemon", "--quiet")
+    assert local.returncode == 0, local.stderr
+    here = pixels(tmp_path / "local" / "normal.png").astype(np.float64) / 65535 * 2 - 1
+    there = pixels(tmp_path / "remote" / "normal.png").astype(np.float64) / 65535 * 2 - 1
+    covered = np.abs(here - [0, 0, 1]).sum(axis=2) > 1e-3  # texels the bake wrote (flat elsewhere)
+    cos = (here * there).sum(axis=2) / np.linalg.norm(here, axis=2) / np.linalg.norm(there, axis=2)
+    angle = np.degrees(np.arccos(np.clip(cos, -1, 1)))[covered]
+    assert covered.sum() > 3000 and np.median(angle) < 0.05 and np.percentile(angle, 99) < 0.5, angle.max()
+    assert [j["status"] for j in jobs(farm, key)] == ["succeeded"]  # the refused command uploaded nothing
