@@ -42,7 +42,7 @@ READERS = {
     ".fbx": ("baker.io.fbx", "load_fbx"),
 }
 
-__all__ = ["load_mesh", "READERS"]
+__all__ = ["load_mesh", "check_uv_set", "READERS"]
 
 
 # how error messages name a file's role; other roles are used as given
@@ -56,6 +56,15 @@ def _label(path, role: str) -> str:
 
 # readers that can pick one of several UV sets (uv_set=)
 UV_SETS = {"baker.io.usd", "baker.io.fbx"}
+
+
+def check_uv_set(path: str | os.PathLike, uv_set: str | int | None, label: str) -> None:
+    """Refuse a uv_set other than the first for a format that holds one UV set (all but FBX and USD): before
+    anything is read, so the service can refuse it when the file is uploaded."""
+    ext = Path(path).suffix.lower()
+    if uv_set is not None and str(uv_set) != "0" and ext in READERS and READERS[ext][0] not in UV_SETS:
+        raise MeshError(f"{label}: choosing the UV set {uv_set!r} needs an FBX or USD file; meshbake reads one "
+                        f"UV set from {ext} files", field="uv_set")
 
 
 def load_mesh(path: str | os.PathLike, *, require_uvs: bool = False, role: str = "mesh",
@@ -80,13 +89,9 @@ def load_mesh(path: str | os.PathLike, *, require_uvs: bool = False, role: str =
             raise MeshError(f"{label}: not a regular file")
     except OSError as exc:
         raise MeshError(f"{label}: cannot access file: {exc.strerror or exc}") from None
+    check_uv_set(p, uv_set, label)
     module, func = READERS[ext]
     reader = getattr(importlib.import_module(module), func)
-    if uv_set is not None and str(uv_set) != "0":
-        if module not in UV_SETS:
-            raise MeshError(f"{label}: choosing the UV set {uv_set!r} needs an FBX or USD file; meshbake reads one "
-                            f"UV set from {ext} files", field="uv_set")
-        return reader(p, label, require_uvs=require_uvs, uv_set=uv_set)
     if uv_set is not None and module in UV_SETS:
         return reader(p, label, require_uvs=require_uvs, uv_set=uv_set)
     return reader(p, label, require_uvs=require_uvs)

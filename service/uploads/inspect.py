@@ -240,8 +240,11 @@ def inspect_mesh(role: str, path: Path, *, max_triangles: int | None = None, uv_
                  parts: bool = False, shown_root: Path | None = None) -> MeshInfo:
     """parts: read the part names too (by the loader, in a child). uv_set, require_uvs: as the bake loads it.
     max_triangles: where the loaders of FBX and USD stop reading (their triangles are only known by reading)."""
+    from baker.io import check_uv_set
+
     from . import quicklook
 
+    check_uv_set(path, uv_set, role)
     suffix = path.suffix.lower()
     if suffix == ".obj":
         info = inspect_obj(role, path)

@@ -79,6 +79,17 @@ def test_low_mesh_without_uvs_is_refused(client, spot_high):
     assert body["field"] == "low"
 
 
+@pytest.mark.parametrize("low_name", ["low.obj", "low.gltf"])
+def test_a_uv_set_other_than_the_first_is_refused_at_submission_for_formats_with_one(client, spot_high, low_name):
+    """OBJ and glTF give meshbake one UV set: uv_set 1 is refused when the files arrive, not when the bake runs."""
+    low = TRI if low_name.endswith(".obj") else b'{"asset": {"version": "2.0"}}'
+    body = assert_problem(submit(client, (low_name, low), spot_high, {**SMALL, "uv_set": "1"}), 422,
+                          "choosing the UV set '1' needs an FBX or USD file")
+    assert body["field"] == "uv_set"
+    r = client.get("/v1/bakes", params={"limit": 200})
+    assert r.status_code == 200 and all(j["settings"].get("uv_set") != "1" for j in r.json()["items"])
+
+
 @pytest.mark.parametrize("settings, limit, field", [
     ({"size": 4096}, "MESHBAKE_MAX_MAP_SIZE", "settings.size"),
     ({"size": "64x3000"}, "MESHBAKE_MAX_MAP_SIZE", "settings.size"),
