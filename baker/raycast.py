@@ -139,8 +139,8 @@ def _start(origin, cell, dims, ox, oy, oz, dx, dy, dz, tmax):
     """Clip the segment [0, tmax] to the grid and set up the DDA.
 
     Returns (ix, iy, iz, tnx, tny, tnz, entry, exit, sx, sy, sz, tdx, tdy, tdz); entry is +inf when the segment
-    misses the grid. Four divisions, not fifteen: reciprocals of d and of the cell (measured: a tenth of the cast
-    of short rays).
+    misses the grid. Four divisions, not fifteen: reciprocals of d and of the cell (measured: 7 to 9% off the
+    cast of Spot's short rays).
     """
     dx = 0.0 if abs(dx) <= _TINY else dx  # this way round, NaN stays NaN (and the slabs reject it)
     dy = 0.0 if abs(dy) <= _TINY else dy
