@@ -17,12 +17,12 @@ $(BIN)/python:
 # would compile our modules from source again (0.1 s of each CLI start, measured).
 $(VENV)/.installed: pyproject.toml | $(BIN)/python
 	$(BIN)/pip install --quiet -e .
-	$(BIN)/python -m compileall -q baker api service
+	$(BIN)/python -m compileall -q -x node_modules baker api service
 	touch $@
 
 $(VENV)/.dev-installed: pyproject.toml | $(BIN)/python
 	$(BIN)/pip install --quiet -e '.[dev]'
-	$(BIN)/python -m compileall -q baker api service
+	$(BIN)/python -m compileall -q -x node_modules baker api service
 	touch $@ $(VENV)/.installed
 
 install: $(VENV)/.installed

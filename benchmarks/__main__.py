@@ -195,9 +195,10 @@ def main(argv=None) -> int:
     # Byte-code for our own modules, as `pip install` writes it: where PYTHONDONTWRITEBYTECODE is set, each cold
     # command would otherwise compile 26 modules from source (measured: 0.1 s), which no installed copy does.
     import compileall
+    import re
 
     for package in ("baker", "api", "service"):
-        compileall.compile_dir(str(ROOT / package), quiet=1)
+        compileall.compile_dir(str(ROOT / package), quiet=1, rx=re.compile("node_modules"))
     rows = []
     daemon_env = None
     if not args.no_daemon:
