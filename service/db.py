@@ -27,8 +27,8 @@ def make_engine(url: str, *, busy_timeout_ms: int = 30_000) -> Engine:
             # Let SQLAlchemy, not the driver, decide where transactions begin.
             dbapi_connection.isolation_level = None
             cursor = dbapi_connection.cursor()
-            cursor.execute("PRAGMA journal_mode=WAL")
             cursor.execute(f"PRAGMA busy_timeout={int(busy_timeout_ms)}")
+            _enter_wal(cursor, busy_timeout_ms / 1000)
             cursor.execute("PRAGMA synchronous=NORMAL")
             cursor.execute("PRAGMA foreign_keys=ON")
             cursor.close()
@@ -43,6 +43,26 @@ def make_engine(url: str, *, busy_timeout_ms: int = 30_000) -> Engine:
         # A bare postgresql:// means psycopg 3, the driver this project installs.
         parsed = parsed.set(drivername="postgresql+psycopg")
     return create_engine(parsed, pool_pre_ping=True)
+
+
+def _enter_wal(cursor, timeout_s: float) -> None:
+    """Switch a database to WAL. The switch needs the file to itself, and SQLite answers "database is locked" at once,
+    without its busy handler, while another connection holds it: as when several processes open a new database
+    together. WAL persists in the file, so a retry usually finds that another connection has already switched it."""
+    import sqlite3
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            cursor.execute("PRAGMA journal_mode=WAL")  # an in-memory database answers "memory", and stays so
+            return
+        except sqlite3.OperationalError as exc:
+            if "locked" not in str(exc) or time.monotonic() > deadline:
+                raise
+        if cursor.execute("PRAGMA journal_mode").fetchone()[0].lower() == "wal":
+            return
+        time.sleep(0.02)
 
 
 def is_postgres(engine: Engine) -> bool:

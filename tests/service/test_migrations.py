@@ -77,3 +77,28 @@ def test_processes_starting_together_migrate_once(db_url):
     finally:
         for e in engines:
             e.dispose()
+
+
+def test_a_new_sqlite_file_held_by_another_process_is_waited_for(tmp_path):
+    """Switching a new file to WAL needs it alone, and SQLite refuses at once, busy timeout or not, while another
+    connection holds it: the engine waits for the holder instead of failing its first connection."""
+    import sqlite3
+    import threading
+
+    from sqlalchemy import text
+
+    path = tmp_path / "jobs.db"
+    holder = sqlite3.connect(path, isolation_level=None, check_same_thread=False)
+    holder.execute("BEGIN IMMEDIATE")  # a writer in rollback mode: the case SQLite refuses at once
+    holder.execute("CREATE TABLE t (x)")
+    release = threading.Timer(0.5, holder.commit)
+    release.start()
+    engine = make_engine(f"sqlite:///{path}")
+    try:
+        with engine.connect() as conn:
+            assert conn.execute(text("PRAGMA journal_mode")).scalar() == "wal"
+            assert conn.execute(text("SELECT count(*) FROM t")).scalar() == 0
+    finally:
+        engine.dispose()
+        release.join()
+        holder.close()
