@@ -4,9 +4,9 @@ and the voxel walks of both ray rules.
 Both rules share one walk (`_start`, `_visit`, `_advance`): a 3D DDA over the grid that visits voxels in order of
 entry t and stops once the next voxel's entry t is beyond the best hit so far.
 - outside-in (the default, every desktop baker's rule): one walk from p + front·n along −n; the first hit before
-  p − back·n wins.
-- nearest (the seed's rule): two walks from p, along +n up to front and along −n up to back, stepped in turn by
-  whichever has the nearer next voxel, so both shut down as soon as the nearest |t| is known.
+  p − back·n wins. A cage ray is the same walk from the cage point.
+- nearest (the seed's rule): a walk from p along +n up to front, then one along −n that stops at the first
+  walk's hit, so the nearest |t| wins.
 
 Comparisons are written in positive form so that NaN fails them; there is no fastmath here.
 """
@@ -70,43 +70,6 @@ def _build_records(corners, rec):
                 rec[t, k] = math.nan
 
 
-@njit(cache=True, inline="always", error_model="numpy")
-def _intersect(records, r, ox, oy, oz, dx, dy, dz, t_lo, t_hi, t_best):
-    """Ray o + t·d against record r, for t in [t_lo, t_hi] and below t_best.
-
-    Returns (t, b1, b2), t NaN on a miss; b1, b2 weigh vertices 1 and 2. The tests run on quantities scaled by
-    |n·d|, so the one division happens only for a hit (measured: a third of the cast was divisions).
-    """
-    nx = records[r, R_NX]
-    ny = records[r, R_NY]
-    nz = records[r, R_NZ]
-    wx = ox - records[r, R_V0X]
-    wy = oy - records[r, R_V0Y]
-    wz = oz - records[r, R_V0Z]
-    den = nx * dx + ny * dy + nz * dz
-    num = -(nx * wx + ny * wy + nz * wz)
-    if den < 0.0:
-        den = -den
-        num = -num
-    # num = t·den with den > 0: every range check on t becomes one on num. NaN fails them all.
-    if not (den > 0.0 and num >= t_lo * den and num <= t_hi * den and num < t_best * den):
-        return math.nan, 0.0, 0.0
-    # (hit − v0)·den = w·den + num·d, mapped by the two rows
-    e1x = records[r, R_E1X]
-    e1y = records[r, R_E1Y]
-    e1z = records[r, R_E1Z]
-    e2x = records[r, R_E2X]
-    e2y = records[r, R_E2Y]
-    e2z = records[r, R_E2Z]
-    b1 = den * (e1x * wx + e1y * wy + e1z * wz) + num * (e1x * dx + e1y * dy + e1z * dz)
-    b2 = den * (e2x * wx + e2y * wy + e2z * wz) + num * (e2x * dx + e2y * dy + e2z * dz)
-    eps = _BARY_EPS * den
-    if (b1 >= -eps) & (b2 >= -eps) & (b1 + b2 <= den + eps):
-        inv = 1.0 / den
-        return num * inv, b1 * inv, b2 * inv
-    return math.nan, 0.0, 0.0
-
-
 _TINY = 1e-300  # a direction component this small is taken as 0: its reciprocal would overflow
 
 
@@ -164,22 +127,52 @@ def _start(origin, cell, dims, ox, oy, oz, dx, dy, dz, tmax):
 @njit(cache=True, inline="always", error_model="numpy")
 def _visit(offsets, tri_index, records, dims, ix, iy, iz, ox, oy, oz, dx, dy, dz, tmax,
            best_t, best_tri, best_b1, best_b2, nx, ny, nz, skip_back):
-    """Test the triangles of one voxel; keep the smallest t in [0, tmax] below best_t.
+    """Test the triangles of one voxel against o + t·d; keep the smallest t in [0, tmax] below best_t.
 
     With skip_back, faces whose normal points against the reference normal n (the low surface's) are ignored.
+    The tests run on quantities scaled by |n·d|, so the one division happens only for a hit (measured: a third of
+    the cast was divisions). Every test of a triangle is made, joined with & rather than `and`, before the one
+    branch, which is rarely taken: on the 1.3M-triangle sphere, where 17 of 19 triangles per ray pass the plane
+    test, this took 17% off the cast (the same triangles hit); on Spot, with 6 per ray, it measured the same
+    within noise. NaN fails every comparison.
     """
     v = (ix * dims[1] + iy) * dims[2] + iz
     tol = 1e-9 * (1.0 + tmax)
+    t_lo = -tol
+    t_hi = tmax + tol
     for k in range(offsets[v], offsets[v + 1]):
         tri = tri_index[k]
-        if skip_back and records[tri, R_NX] * nx + records[tri, R_NY] * ny + records[tri, R_NZ] * nz < 0.0:
-            continue
-        t, b1, b2 = _intersect(records, tri, ox, oy, oz, dx, dy, dz, -tol, tmax + tol, best_t)
-        if t == t:
-            best_t = max(t, 0.0)
+        rnx = records[tri, R_NX]
+        rny = records[tri, R_NY]
+        rnz = records[tri, R_NZ]
+        wx = ox - records[tri, R_V0X]
+        wy = oy - records[tri, R_V0Y]
+        wz = oz - records[tri, R_V0Z]
+        den = rnx * dx + rny * dy + rnz * dz
+        num = -(rnx * wx + rny * wy + rnz * wz)
+        flip = -1.0 if den < 0.0 else 1.0
+        den *= flip  # num = t·den with den > 0: every range check on t becomes one on num
+        num *= flip
+        # (hit − v0)·den = w·den + num·d, mapped by the two rows
+        e1x = records[tri, R_E1X]
+        e1y = records[tri, R_E1Y]
+        e1z = records[tri, R_E1Z]
+        e2x = records[tri, R_E2X]
+        e2y = records[tri, R_E2Y]
+        e2z = records[tri, R_E2Z]
+        b1 = den * (e1x * wx + e1y * wy + e1z * wz) + num * (e1x * dx + e1y * dy + e1z * dz)
+        b2 = den * (e2x * wx + e2y * wy + e2z * wz) + num * (e2x * dx + e2y * dy + e2z * dz)
+        eps = _BARY_EPS * den
+        ok = ((den > 0.0) & (num >= t_lo * den) & (num <= t_hi * den) & (num < best_t * den)
+              & (b1 >= -eps) & (b2 >= -eps) & (b1 + b2 <= den + eps))
+        if skip_back:
+            ok = ok & (rnx * nx + rny * ny + rnz * nz >= 0.0)
+        if ok:
+            inv = 1.0 / den
+            best_t = max(num * inv, 0.0)
             best_tri = tri
-            best_b1 = b1
-            best_b2 = b2
+            best_b1 = b1 * inv
+            best_b2 = b2 * inv
     return best_t, best_tri, best_b1, best_b2
 
 
@@ -226,68 +219,34 @@ def cast_first(grid, ox, oy, oz, dx, dy, dz, tmax, nx, ny, nz, skip_back):
 
 @njit(cache=True, inline="always", error_model="numpy")
 def cast_nearest(grid, px, py, pz, nx, ny, nz, front, back, skip_back):
-    """Nearest hit to p along the line p + s·n, s in [−back, front]. Returns (signed s, triangle or -1, b1, b2)."""
+    """Nearest hit to p along the line p + s·n, s in [−back, front]. Returns (signed s, triangle or -1, b1, b2).
+
+    Two walks from p, along +n up to front and then along −n, the second stopping at the first one's hit: the
+    nearest |s| wins, and at equal |s| the hit in front. The seed stepped the two walks in turn, nearer voxel
+    first; walking them one after the other visits a few more empty voxels when the hit lies behind, and makes
+    the loop one walk that numba inlines once (two interleaved walks took it 40 s more to compile).
+    """
     origin, cell, dims, offsets, tri_index, records = grid
-    (fx, fy, fz, ftx, fty, ftz, fentry, fexit, fsx, fsy, fsz, fdx, fdy, fdz) = _start(
-        origin, cell, dims, px, py, pz, nx, ny, nz, front)
-    (bx, by, bz, btx, bty, btz, bentry, bexit, bsx, bsy, bsz, bdx, bdy, bdz) = _start(
-        origin, cell, dims, px, py, pz, -nx, -ny, -nz, back)
     best_t = math.inf
     best_tri = _MISS
     b1 = 0.0
     b2 = 0.0
     sign = 1.0
-    while True:
-        if fentry <= bentry:
-            if not (fentry < math.inf and fentry <= best_t):
-                break
+    for side in range(2):
+        s = 1.0 if side == 0 else -1.0
+        reach = front if side == 0 else back
+        dx, dy, dz = s * nx, s * ny, s * nz
+        (ix, iy, iz, tnx, tny, tnz, entry, exit_t, sx, sy, sz, tdx, tdy, tdz) = _start(
+            origin, cell, dims, px, py, pz, dx, dy, dz, reach)
+        while entry < math.inf and entry <= best_t:
             before = best_t
-            best_t, best_tri, b1, b2 = _visit(offsets, tri_index, records, dims, fx, fy, fz, px, py, pz, nx, ny, nz,
-                                              front, best_t, best_tri, b1, b2, nx, ny, nz, skip_back)
+            best_t, best_tri, b1, b2 = _visit(offsets, tri_index, records, dims, ix, iy, iz, px, py, pz, dx, dy, dz,
+                                              reach, best_t, best_tri, b1, b2, nx, ny, nz, skip_back)
             if best_t < before:
-                sign = 1.0
-            fx, fy, fz, ftx, fty, ftz, fentry = _advance(fx, fy, fz, ftx, fty, ftz, fexit, fsx, fsy, fsz, fdx, fdy,
-                                                         fdz, dims)
-        else:
-            if not (bentry < math.inf and bentry <= best_t):
-                break
-            before = best_t
-            best_t, best_tri, b1, b2 = _visit(offsets, tri_index, records, dims, bx, by, bz, px, py, pz, -nx, -ny,
-                                              -nz, back, best_t, best_tri, b1, b2, nx, ny, nz, skip_back)
-            if best_t < before:
-                sign = -1.0
-            bx, by, bz, btx, bty, btz, bentry = _advance(bx, by, bz, btx, bty, btz, bexit, bsx, bsy, bsz, bdx, bdy,
-                                                         bdz, dims)
+                sign = s
+            ix, iy, iz, tnx, tny, tnz, entry = _advance(ix, iy, iz, tnx, tny, tnz, exit_t, sx, sy, sz, tdx, tdy, tdz,
+                                                        dims)
     return sign * best_t, best_tri, b1, b2
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def cast_line(grid, rule, px, py, pz, nx, ny, nz, front, back, skip_back):
-    """One sample's cast by rule (0 outside-in, 1 nearest). Returns (signed distance along n from p, tri, b1, b2).
-
-    The signed distance is positive outside the low surface (towards +n), negative inside.
-    """
-    if rule == 0:
-        t, tri, b1, b2 = cast_first(grid, px + front * nx, py + front * ny, pz + front * nz, -nx, -ny, -nz,
-                                    front + back, nx, ny, nz, skip_back)
-        return front - t, tri, b1, b2
-    return cast_nearest(grid, px, py, pz, nx, ny, nz, front, back, skip_back)
-
-
-@njit(cache=True, nogil=True, parallel=True, error_model="numpy")
-def _cast_lines(grid, rule, points, normals, front, back, skip_back):
-    n = points.shape[0]
-    dist = np.empty(n, np.float64)
-    tri = np.empty(n, np.int32)
-    bary = np.empty((n, 2), np.float64)
-    for i in prange(n):
-        s, t, b1, b2 = cast_line(grid, rule, points[i, 0], points[i, 1], points[i, 2], normals[i, 0],
-                                 normals[i, 1], normals[i, 2], front, back, skip_back)
-        dist[i] = s
-        tri[i] = t
-        bary[i, 0] = b1
-        bary[i, 1] = b2
-    return dist, tri, bary
 
 
 def grid_tuple(grid) -> tuple:
@@ -297,10 +256,12 @@ def grid_tuple(grid) -> tuple:
 
 def cast_lines(grid, points, normals, front: float, back: float, rule: str = "outside-in",
                ignore_backfaces: bool = False):
-    """Cast one line per point along its unit normal, by rule. Returns (distance, triangle, barycentrics).
+    """Cast one line per point along its normal, by rule. Returns (distance, triangle, barycentrics).
 
     distance is the signed offset of the hit along n from the point (positive outside), triangle is -1 on a miss,
-    barycentrics are the weights of the hit triangle's vertices 1 and 2.
+    barycentrics are the weights of the hit triangle's vertices 1 and 2. The lines go through the bake's own
+    kernel, each point a sample of a low triangle with its three corners there: so, as a low mesh's normals are,
+    the normals are held as float32 and normalised, and distance and barycentrics come back as float32.
     """
     if rule not in RULES:
         raise ValueError(f"unknown ray rule {rule!r}")
@@ -310,8 +271,17 @@ def cast_lines(grid, points, normals, front: float, back: float, rule: str = "ou
         raise ValueError("points and normals must have the same shape")
     if not (front >= 0 and back >= 0):
         raise ValueError("front and back must be non-negative")
-    return _cast_lines(grid_tuple(grid), RULES[rule], points, normals, float(front), float(back),
-                       bool(ignore_backfaces))
+    n = len(points)
+    low_corners = np.ascontiguousarray(np.repeat(points[:, None, :], 3, axis=1))
+    low_normals = np.ascontiguousarray(np.repeat(normals[:, None, :], 3, axis=1), np.float32)
+    hit_tri = np.empty(n, np.int32)
+    hit_bary = np.zeros((n, 2), np.float32)
+    hit_dist = np.zeros(n, np.float32)
+    hit_kind = np.empty(n, np.int8)
+    _cast_samples(grid_tuple(grid), RULES[rule], np.arange(n, dtype=np.int32), np.zeros((n, 2), np.float32),
+                  np.zeros(n, np.int64), low_corners, low_normals, low_corners, False, float(front), float(back),
+                  bool(ignore_backfaces), False, np.zeros((1, 3, 3)), hit_tri, hit_bary, hit_dist, hit_kind)
+    return hit_dist, hit_tri, hit_bary
 
 
 @njit(cache=True, inline="always")
@@ -434,34 +404,33 @@ def _cast_samples(grid, rule, triangle, bary, texel, low_pos, low_nrm, cage_pos,
         px, py, pz = _interpolate(low_pos[t], b0, b1, b2)
         if use_cage:
             cx, cy, cz = _interpolate(cage_pos[t], b0, b1, b2)
-            dx = px - cx
-            dy = py - cy
-            dz = pz - cz
-            length = math.sqrt(dx * dx + dy * dy + dz * dz)
-            if not (length > 0.0):
-                continue
-            dx /= length
-            dy /= length
-            dz /= length
-            # From the cage point towards the low point and on by `back`; n for backface tests is the outward -d.
-            s, tri, h1, h2 = cast_first(grid, cx, cy, cz, dx, dy, dz, length + back, -dx, -dy, -dz, skip_back)
-            s = length - s
+            nx, ny, nz = cx - px, cy - py, cz - pz  # outward, from the low point to the cage point
         else:
             nx, ny, nz = _interpolate(low_nrm[t], b0, b1, b2)
-            length = math.sqrt(nx * nx + ny * ny + nz * nz)
-            if not (length > 0.0):
-                continue
-            nx /= length
-            ny /= length
-            nz /= length
-            s, tri, h1, h2 = cast_line(grid, rule, px, py, pz, nx, ny, nz, front, back, skip_back)
-            if tri < 0 and fallback:
-                _, tri, h1, h2 = closest_point(grid, high_corners, px, py, pz, reach)
-                if tri >= 0:
-                    c = high_corners[tri]
-                    qx, qy, qz = _interpolate(c, 1.0 - h1 - h2, h1, h2)
-                    s = (qx - px) * nx + (qy - py) * ny + (qz - pz) * nz
-                    hit_kind[f] = 2
+        length = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if not (length > 0.0):
+            continue
+        nx /= length
+        ny /= length
+        nz /= length
+        if use_cage or rule == 0:
+            # One call site for both first-hit walks: every inlined copy of a walk costs numba seconds to compile.
+            # Outside-in starts `front` out along n, a cage ray at the cage point; both run inwards `back` past p.
+            if use_cage:
+                ox, oy, oz, start = cx, cy, cz, length
+            else:
+                ox, oy, oz, start = px + front * nx, py + front * ny, pz + front * nz, front
+            t_hit, tri, h1, h2 = cast_first(grid, ox, oy, oz, -nx, -ny, -nz, start + back, nx, ny, nz, skip_back)
+            s = start - t_hit
+        else:
+            s, tri, h1, h2 = cast_nearest(grid, px, py, pz, nx, ny, nz, front, back, skip_back)
+        if tri < 0 and fallback and not use_cage:
+            _, tri, h1, h2 = closest_point(grid, high_corners, px, py, pz, reach)
+            if tri >= 0:
+                c = high_corners[tri]
+                qx, qy, qz = _interpolate(c, 1.0 - h1 - h2, h1, h2)
+                s = (qx - px) * nx + (qy - py) * ny + (qz - pz) * nz
+                hit_kind[f] = 2
         if tri >= 0 and hit_kind[f] == 0:
             hit_kind[f] = 1
         hit_tri[f] = tri

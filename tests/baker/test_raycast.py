@@ -30,7 +30,14 @@ def surface(meshes):
     points = np.einsum("nk,nkd->nd", w, corners[t]) + rng.normal(0, 0.025, (n, 3))
     dirs = rng.normal(size=(n, 3))
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    return grid, corners, points, dirs
+    return grid, corners, points, dirs.astype(np.float32).astype(np.float64)  # as a low mesh's normals are held
+
+
+def as_cast(dirs):
+    """The unit directions the kernel casts along: the float32 normals normalised in float64, in the kernel's order
+    of operations. Brute force casts along the same ones."""
+    d = np.asarray(dirs, np.float32).astype(np.float64)
+    return d / np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])[:, None]
 
 
 def _agree(ours_t, ours_tri, ref_t, ref_tri):
@@ -45,9 +52,10 @@ def test_nearest_rule_matches_brute_force(surface):
     grid, corners, points, dirs = surface
     front, back = 0.08, 0.05
     dist, tri, _ = cast_lines(grid, points, dirs, front, back, rule="nearest")
+    unit = as_cast(dirs)
     bad = 0
     for i in range(len(points)):
-        ref_t, ref_tri = nearest_hit(points[i], dirs[i], corners, -back, front)
+        ref_t, ref_tri = nearest_hit(points[i], unit[i], corners, -back, front)
         bad += not _agree(dist[i], tri[i], ref_t, ref_tri)
     assert bad == 0, f"{bad} of {len(points)} rays disagree with brute force"
     assert 0.2 < (tri >= 0).mean() < 1.0  # both hits and misses were exercised
@@ -57,10 +65,11 @@ def test_outside_in_rule_matches_brute_force(surface):
     grid, corners, points, dirs = surface
     front, back = 0.06, 0.04
     dist, tri, _ = cast_lines(grid, points, dirs, front, back, rule="outside-in")
+    unit = as_cast(dirs)
     bad = 0
     for i in range(len(points)):
-        start = points[i] + front * dirs[i]
-        ref_t, ref_tri = first_hit(start, -dirs[i], corners, front + back)
+        start = points[i] + front * unit[i]
+        ref_t, ref_tri = first_hit(start, -unit[i], corners, front + back)
         bad += not _agree(front - dist[i], tri[i], ref_t, ref_tri)
     assert bad == 0, f"{bad} of {len(points)} rays disagree with brute force"
 
@@ -72,8 +81,8 @@ def test_barycentrics_reproduce_the_hit_point(surface):
     c = corners[tri[hit]]
     w = np.column_stack([1 - bary[hit].sum(1), bary[hit]])
     on_triangle = np.einsum("nk,nkd->nd", w, c)
-    on_line = points[:2000][hit] + dist[hit, None] * dirs[:2000][hit]
-    assert np.abs(on_triangle - on_line).max() < 1e-9
+    on_line = points[:2000][hit] + dist[hit, None].astype(np.float64) * as_cast(dirs[:2000])[hit]
+    assert np.abs(on_triangle - on_line).max() < 1e-6  # the kernel's hit arrays are float32
 
 
 def test_hits_at_zero_distance_count():
