@@ -131,10 +131,11 @@ def _visit(offsets, tri_index, records, dims, ix, iy, iz, ox, oy, oz, dx, dy, dz
 
     With skip_back, faces whose normal points against the reference normal n (the low surface's) are ignored.
     The tests run on quantities scaled by |n·d|, so the one division happens only for a hit (measured: a third of
-    the cast was divisions). Every test of a triangle is made, joined with & rather than `and`, before the one
-    branch, which is rarely taken: on the 1.3M-triangle sphere, where 17 of 19 triangles per ray pass the plane
-    test, this took 17% off the cast (the same triangles hit); on Spot, with 6 per ray, it measured the same
-    within noise. NaN fails every comparison.
+    the cast was divisions). Two branches per triangle, each test joined with & rather than `and`: the plane
+    test, then the edges and the update together, which is rarely taken. Against a separate intersector that
+    returned NaN on a miss, on the 1.3M-triangle sphere (17 of 19 triangles per ray pass the plane test) this
+    took 12% off the cast, the same triangles hit; on Spot it measured the same within noise. NaN fails every
+    comparison.
     """
     v = (ix * dims[1] + iy) * dims[2] + iz
     tol = 1e-9 * (1.0 + tmax)
@@ -153,6 +154,8 @@ def _visit(offsets, tri_index, records, dims, ix, iy, iz, ox, oy, oz, dx, dy, dz
         flip = -1.0 if den < 0.0 else 1.0
         den *= flip  # num = t·den with den > 0: every range check on t becomes one on num
         num *= flip
+        if not ((den > 0.0) & (num >= t_lo * den) & (num <= t_hi * den) & (num < best_t * den)):
+            continue
         # (hit − v0)·den = w·den + num·d, mapped by the two rows
         e1x = records[tri, R_E1X]
         e1y = records[tri, R_E1Y]
@@ -163,8 +166,7 @@ def _visit(offsets, tri_index, records, dims, ix, iy, iz, ox, oy, oz, dx, dy, dz
         b1 = den * (e1x * wx + e1y * wy + e1z * wz) + num * (e1x * dx + e1y * dy + e1z * dz)
         b2 = den * (e2x * wx + e2y * wy + e2z * wz) + num * (e2x * dx + e2y * dy + e2z * dz)
         eps = _BARY_EPS * den
-        ok = ((den > 0.0) & (num >= t_lo * den) & (num <= t_hi * den) & (num < best_t * den)
-              & (b1 >= -eps) & (b2 >= -eps) & (b1 + b2 <= den + eps))
+        ok = (b1 >= -eps) & (b2 >= -eps) & (b1 + b2 <= den + eps)
         if skip_back:
             ok = ok & (rnx * nx + rny * ny + rnz * nz >= 0.0)
         if ok:
