@@ -47,8 +47,8 @@ def make_engine(url: str, *, busy_timeout_ms: int = 30_000) -> Engine:
 
 def _enter_wal(cursor, timeout_s: float) -> None:
     """Switch a database to WAL. The switch needs the file to itself, and SQLite answers "database is locked" at once,
-    without its busy handler, while another connection holds it: as when several processes open a new database
-    together. WAL persists in the file, so a retry usually finds that another connection has already switched it."""
+    without its busy handler, while another connection writes to it in rollback mode: as when several processes
+    open a new database together. WAL persists in the file, so a retry often finds it switched already."""
     import sqlite3
     import time
 
