@@ -125,9 +125,14 @@ def _start(origin, cell, dims, ox, oy, oz, dx, dy, dz, tmax):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _visit(offsets, tri_index, records, dims, ix, iy, iz, ox, oy, oz, dx, dy, dz, tmax,
+def _visit(offsets, tri_index, records, dims, ix, iy, iz, ox, oy, oz, dx, dy, dz, t_lo, t_hi,
            best_t, best_tri, best_b1, best_b2, nx, ny, nz, skip_back):
-    """Test the triangles of one voxel against o + t·d; keep the smallest t in [0, tmax] below best_t.
+    """Test the triangles of one voxel against o + t·d; keep the smallest t in [t_lo, t_hi] below best_t.
+
+    [t_lo, t_hi] is the voxel's own stretch of the ray (`_span`): a hit beyond it lies in a later voxel, which
+    lists the triangle too and is visited before any voxel past the hit. Testing against the whole ray instead,
+    17 of the 19 triangles a ray meets on the 1.3M-triangle sphere passed the plane test, as the ray crosses the
+    planes of nearly all the triangles near it.
 
     With skip_back, faces whose normal points against the reference normal n (the low surface's) are ignored.
     The tests run on quantities scaled by |n·d|, so the one division happens only for a hit (measured: a third of
@@ -138,9 +143,6 @@ def _visit(offsets, tri_index, records, dims, ix, iy, iz, ox, oy, oz, dx, dy, dz
     comparison.
     """
     v = (ix * dims[1] + iy) * dims[2] + iz
-    tol = 1e-9 * (1.0 + tmax)
-    t_lo = -tol
-    t_hi = tmax + tol
     for k in range(offsets[v], offsets[v + 1]):
         tri = tri_index[k]
         rnx = records[tri, R_NX]
@@ -179,6 +181,15 @@ def _visit(offsets, tri_index, records, dims, ix, iy, iz, ox, oy, oz, dx, dy, dz
 
 
 @njit(cache=True, inline="always")
+def _span(entry, tnx, tny, tnz, tmax, cell):
+    """The stretch [t_lo, t_hi] of the ray inside the current voxel, clipped to [0, tmax], with tolerances: a
+    hair of the cell, more than the grid's own growth of each box, and the end points' 1e-9·(1 + tmax)."""
+    tol = 1e-9 * (1.0 + tmax)
+    hair = 4e-6 * cell
+    return max(entry - hair, 0.0) - tol, min(min(tnx, tny, tnz) + hair, tmax) + tol
+
+
+@njit(cache=True, inline="always")
 def _advance(ix, iy, iz, tnx, tny, tnz, exit_t, sx, sy, sz, tdx, tdy, tdz, dims):
     """Step to the next voxel. Returns the new state; entry is +inf once the walk leaves the grid or the segment."""
     if tnx <= tny and tnx <= tnz:
@@ -203,7 +214,8 @@ def _advance(ix, iy, iz, tnx, tny, tnz, exit_t, sx, sy, sz, tdx, tdy, tdz, dims)
 
 @njit(cache=True, inline="always", error_model="numpy")
 def cast_first(grid, ox, oy, oz, dx, dy, dz, tmax, nx, ny, nz, skip_back):
-    """First hit along o + t·d, t in [0, tmax]. Returns (t, triangle or -1, b1, b2)."""
+    """First hit along o + t·d, t in [0, tmax], d of unit length (each voxel's span has tolerances in lengths).
+    Returns (t, triangle or -1, b1, b2)."""
     origin, cell, dims, offsets, tri_index, records = grid
     (ix, iy, iz, tnx, tny, tnz, entry, exit_t, sx, sy, sz, tdx, tdy, tdz) = _start(
         origin, cell, dims, ox, oy, oz, dx, dy, dz, tmax)
@@ -212,8 +224,9 @@ def cast_first(grid, ox, oy, oz, dx, dy, dz, tmax, nx, ny, nz, skip_back):
     b1 = 0.0
     b2 = 0.0
     while entry < math.inf and entry <= best_t:
+        t_lo, t_hi = _span(entry, tnx, tny, tnz, tmax, cell)
         best_t, best_tri, b1, b2 = _visit(offsets, tri_index, records, dims, ix, iy, iz, ox, oy, oz, dx, dy, dz,
-                                          tmax, best_t, best_tri, b1, b2, nx, ny, nz, skip_back)
+                                          t_lo, t_hi, best_t, best_tri, b1, b2, nx, ny, nz, skip_back)
         ix, iy, iz, tnx, tny, tnz, entry = _advance(ix, iy, iz, tnx, tny, tnz, exit_t, sx, sy, sz, tdx, tdy, tdz,
                                                     dims)
     return best_t, best_tri, b1, b2
@@ -242,8 +255,9 @@ def cast_nearest(grid, px, py, pz, nx, ny, nz, front, back, skip_back):
             origin, cell, dims, px, py, pz, dx, dy, dz, reach)
         while entry < math.inf and entry <= best_t:
             before = best_t
+            t_lo, t_hi = _span(entry, tnx, tny, tnz, reach, cell)
             best_t, best_tri, b1, b2 = _visit(offsets, tri_index, records, dims, ix, iy, iz, px, py, pz, dx, dy, dz,
-                                              reach, best_t, best_tri, b1, b2, nx, ny, nz, skip_back)
+                                              t_lo, t_hi, best_t, best_tri, b1, b2, nx, ny, nz, skip_back)
             if best_t < before:
                 sign = s
             ix, iy, iz, tnx, tny, tnz, entry = _advance(ix, iy, iz, tnx, tny, tnz, exit_t, sx, sy, sz, tdx, tdy, tdz,
