@@ -556,169 +556,113 @@ def _ambient_occlusion(nodes, links, parents, tris, leaves, points, shading, geo
     plane N·x <= h below which the node's triangles lie.
     """
     count = points.shape[0]
-    blocks = (count + BLOCK - 1) // BLOCK
+    for blk in prange((count + BLOCK - 1) // BLOCK):
+        _ao_block(blk, nodes, links, parents, tris, leaves, points, shading, geometric, keys, n, tmax, offset, cos_t,
+                  sin_t, want_bent, ao, bent)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _ao_block(blk, nodes, links, parents, tris, leaves, points, shading, geometric, keys, n, tmax, offset, cos_t,
+              sin_t, want_bent, ao, bent):
+    """_ambient_occlusion's samples [blk·BLOCK, (blk + 1)·BLOCK). A function of its own, called from a small
+    parallel loop: numba's parfor passes then never see this long body (measured: they took most of the 28 s
+    that the kernel took to compile, the suite's slowest compile)."""
+    count = points.shape[0]
     tmax2 = tmax * tmax
     inv_n = 1.0 / n
-    for blk in prange(blocks):
-        dx = np.empty(n)
-        dy = np.empty(n)
-        dz = np.empty(n)
-        el = np.empty(n)  # elevation d·s, falling with k
-        pm = np.empty(n)  # running minimum of el
-        fdx = np.empty(n, np.float32)  # float32 copies for the box tests
-        fdy = np.empty(n, np.float32)
-        fdz = np.empty(n, np.float32)
-        fix = np.empty(n, np.float32)
-        fiy = np.empty(n, np.float32)
-        fiz = np.empty(n, np.float32)
-        fel = np.empty(n, np.float32)
-        alive = np.empty(n, np.uint8)
-        stack = np.empty(STACK, np.int64)
-        tiny = np.float32(1e-30)
-        zero32 = np.float32(0.0)
-        for f in range(blk * BLOCK, min(count, (blk + 1) * BLOCK)):
-            leaf = leaves[f]
-            if leaf < 0:
-                ao[f] = 1.0
-                bent[f, 0] = 0.0
-                bent[f, 1] = 0.0
-                bent[f, 2] = 0.0
+    dx = np.empty(n)
+    dy = np.empty(n)
+    dz = np.empty(n)
+    el = np.empty(n)  # elevation d·s, falling with k
+    pm = np.empty(n)  # running minimum of el
+    fdx = np.empty(n, np.float32)  # float32 copies for the box tests
+    fdy = np.empty(n, np.float32)
+    fdz = np.empty(n, np.float32)
+    fix = np.empty(n, np.float32)
+    fiy = np.empty(n, np.float32)
+    fiz = np.empty(n, np.float32)
+    fel = np.empty(n, np.float32)
+    alive = np.empty(n, np.uint8)
+    stack = np.empty(STACK, np.int64)
+    tiny = np.float32(1e-30)
+    zero32 = np.float32(0.0)
+    for f in range(blk * BLOCK, min(count, (blk + 1) * BLOCK)):
+        leaf = leaves[f]
+        if leaf < 0:
+            ao[f] = 1.0
+            bent[f, 0] = 0.0
+            bent[f, 1] = 0.0
+            bent[f, 2] = 0.0
+            continue
+        gx = geometric[f, 0]
+        gy = geometric[f, 1]
+        gz = geometric[f, 2]
+        sx = shading[f, 0]
+        sy = shading[f, 1]
+        sz = shading[f, 2]
+        if not (sx * gx + sy * gy + sz * gz > 0.0):  # shading normal on the wrong side: use the face's
+            sx = gx
+            sy = gy
+            sz = gz
+        ox = points[f, 0] + offset * gx
+        oy = points[f, 1] + offset * gy
+        oz = points[f, 2] + offset * gz
+        # The fan.
+        key = keys[f]
+        tx, ty, tz, bx, by, bz = _frame(sx, sy, sz)
+        cps, sps = _fan_rotation(key, n)
+        for k in range(n):
+            x, y, z = _ray(key, k, inv_n, cos_t[k], sin_t[k], cps, sps, tx, ty, tz, bx, by, bz, sx, sy, sz, gx,
+                           gy, gz)
+            dx[k] = x
+            dy[k] = y
+            dz[k] = z
+            el[k] = x * sx + y * sy + z * sz
+            fel[k] = np.float32(el[k])
+            x32 = np.float32(x)
+            y32 = np.float32(y)
+            z32 = np.float32(z)
+            fdx[k] = x32
+            fdy[k] = y32
+            fdz[k] = z32
+            # A component under 1e-30 is taken as ±1e-30: no 0·inf in the slab test.
+            fix[k] = np.float32(1.0) / (x32 if abs(x32) >= tiny else (tiny if x32 >= zero32 else -tiny))
+            fiy[k] = np.float32(1.0) / (y32 if abs(y32) >= tiny else (tiny if y32 >= zero32 else -tiny))
+            fiz[k] = np.float32(1.0) / (z32 if abs(z32) >= tiny else (tiny if z32 >= zero32 else -tiny))
+            alive[k] = 1
+        low = math.inf
+        for k in range(n):
+            low = min(low, el[k])
+            pm[k] = low
+        # The walk.
+        left = n
+        stack[0] = leaf
+        sp = 1
+        climb = leaf
+        while left > 0:
+            if sp == 0:
+                if climb == 0:
+                    break
+                parent = parents[climb]
+                stack[0] = links[parent, 0] if climb == parent + 1 else parent + 1
+                sp = 1
+                climb = parent
+            sp -= 1
+            node = stack[sp]
+            low = pm[n - 1]
+            mode, e, base, rx0, ry0, rz0, rx1, ry1, rz1 = _node_bound(
+                np.float64(nodes[node, 0]), np.float64(nodes[node, 1]), np.float64(nodes[node, 2]),
+                np.float64(nodes[node, 3]), np.float64(nodes[node, 4]), np.float64(nodes[node, 5]),
+                np.float64(nodes[node, 6]), np.float64(nodes[node, 7]), np.float64(nodes[node, 8]),
+                np.float64(nodes[node, 9]), ox, oy, oz, sx, sy, sz, gx, gy, gz, tmax2, low)
+            if mode == 0:
                 continue
-            gx = geometric[f, 0]
-            gy = geometric[f, 1]
-            gz = geometric[f, 2]
-            sx = shading[f, 0]
-            sy = shading[f, 1]
-            sz = shading[f, 2]
-            if not (sx * gx + sy * gy + sz * gz > 0.0):  # shading normal on the wrong side: use the face's
-                sx = gx
-                sy = gy
-                sz = gz
-            ox = points[f, 0] + offset * gx
-            oy = points[f, 1] + offset * gy
-            oz = points[f, 2] + offset * gz
-            # The fan.
-            key = keys[f]
-            tx, ty, tz, bx, by, bz = _frame(sx, sy, sz)
-            cps, sps = _fan_rotation(key, n)
-            for k in range(n):
-                x, y, z = _ray(key, k, inv_n, cos_t[k], sin_t[k], cps, sps, tx, ty, tz, bx, by, bz, sx, sy, sz, gx,
-                               gy, gz)
-                dx[k] = x
-                dy[k] = y
-                dz[k] = z
-                el[k] = x * sx + y * sy + z * sz
-                fel[k] = np.float32(el[k])
-                x32 = np.float32(x)
-                y32 = np.float32(y)
-                z32 = np.float32(z)
-                fdx[k] = x32
-                fdy[k] = y32
-                fdz[k] = z32
-                # A component under 1e-30 is taken as ±1e-30: no 0·inf in the slab test.
-                fix[k] = np.float32(1.0) / (x32 if abs(x32) >= tiny else (tiny if x32 >= zero32 else -tiny))
-                fiy[k] = np.float32(1.0) / (y32 if abs(y32) >= tiny else (tiny if y32 >= zero32 else -tiny))
-                fiz[k] = np.float32(1.0) / (z32 if abs(z32) >= tiny else (tiny if z32 >= zero32 else -tiny))
-                alive[k] = 1
-            low = math.inf
-            for k in range(n):
-                low = min(low, el[k])
-                pm[k] = low
-            # The walk.
-            left = n
-            stack[0] = leaf
-            sp = 1
-            climb = leaf
-            while left > 0:
-                if sp == 0:
-                    if climb == 0:
-                        break
-                    parent = parents[climb]
-                    stack[0] = links[parent, 0] if climb == parent + 1 else parent + 1
-                    sp = 1
-                    climb = parent
-                sp -= 1
-                node = stack[sp]
-                low = pm[n - 1]
-                mode, e, base, rx0, ry0, rz0, rx1, ry1, rz1 = _node_bound(
-                    np.float64(nodes[node, 0]), np.float64(nodes[node, 1]), np.float64(nodes[node, 2]),
-                    np.float64(nodes[node, 3]), np.float64(nodes[node, 4]), np.float64(nodes[node, 5]),
-                    np.float64(nodes[node, 6]), np.float64(nodes[node, 7]), np.float64(nodes[node, 8]),
-                    np.float64(nodes[node, 9]), ox, oy, oz, sx, sy, sz, gx, gy, gz, tmax2, low)
-                if mode == 0:
-                    continue
-                if mode == 2:
-                    # The rays no higher than e, against the box cut by N·(x − o) <= base, in float32 and
-                    # branch-free blocks of 16 (vector code), with the box grown by 1e-5 of its reach from the
-                    # origin, base by 1e-5 of (|base| + reach), e and tmax by 1e-6: far beyond float32 rounding.
-                    k0 = 0
-                    if e < 1.0:
-                        hi = n - 1
-                        while k0 < hi:
-                            mid = (k0 + hi) // 2
-                            if pm[mid] <= e:
-                                hi = mid
-                            else:
-                                k0 = mid + 1
-                    reach = max(abs(rx0), abs(rx1), abs(ry0), abs(ry1), abs(rz0), abs(rz1))
-                    pad = 1e-5 * reach + 1e-30
-                    grow = 1e-5 * (abs(base) + reach) if abs(base) < math.inf else 0.0
-                    bx0 = np.float32(rx0 - pad)
-                    by0 = np.float32(ry0 - pad)
-                    bz0 = np.float32(rz0 - pad)
-                    bx1 = np.float32(rx1 + pad)
-                    by1 = np.float32(ry1 + pad)
-                    bz1 = np.float32(rz1 + pad)
-                    nx32 = np.float32(nodes[node, 6])
-                    ny32 = np.float32(nodes[node, 7])
-                    nz32 = np.float32(nodes[node, 8])
-                    base32 = np.float32(base + grow)
-                    e32 = np.float32(e * (1.0 + 1e-6) + 1e-6)
-                    t32 = np.float32(tmax * (1.0 + 1e-6))
-                    found = False
-                    for a in range(k0, n, 16):
-                        for k in range(a, min(a + 16, n)):
-                            ta = bx0 * fix[k]
-                            tb = bx1 * fix[k]
-                            near = ta if ta < tb else tb
-                            far = tb if ta < tb else ta
-                            ta = by0 * fiy[k]
-                            tb = by1 * fiy[k]
-                            lo = ta if ta < tb else tb
-                            hi32 = tb if ta < tb else ta
-                            near = lo if lo > near else near
-                            far = hi32 if hi32 < far else far
-                            ta = bz0 * fiz[k]
-                            tb = bz1 * fiz[k]
-                            lo = ta if ta < tb else tb
-                            hi32 = tb if ta < tb else ta
-                            near = lo if lo > near else near
-                            far = hi32 if hi32 < far else far
-                            nd = fdx[k] * nx32 + fdy[k] * ny32 + fdz[k] * nz32
-                            tp = base32 / nd
-                            far = tp if (nd > zero32) & (tp < far) else far
-                            near = tp if (nd < zero32) & (tp > near) else near
-                            found |= (near <= far) & (far >= zero32) & (near <= t32) & (alive[k] != 0) & \
-                                (fel[k] <= e32) & ((nd != zero32) | (base32 >= zero32))
-                        if found:
-                            break
-                    if not found:
-                        continue
-                first = links[node, 0]
-                size = links[node, 1]
-                if size == 0:
-                    stack[sp] = first
-                    stack[sp + 1] = node + 1
-                    sp += 2
-                    continue
-                for t in range(first, first + size):
-                    ok, e, vol, e0x, e0y, e0z, e1x, e1y, e1z, e2x, e2y, e2z = _triangle_cone(
-                        tris[t, 0] - ox, tris[t, 1] - oy, tris[t, 2] - oz, tris[t, 3] - ox, tris[t, 4] - oy,
-                        tris[t, 5] - oz, tris[t, 6] - ox, tris[t, 7] - oy, tris[t, 8] - oz, sx, sy, sz, gx, gy, gz,
-                        tmax2, pm[n - 1])
-                    if not ok:
-                        continue
-                    k0 = 0
+            if mode == 2:
+                # The rays no higher than e, against the box cut by N·(x − o) <= base, in float32 and
+                # branch-free blocks of 16 (vector code), with the box grown by 1e-5 of its reach from the
+                # origin, base by 1e-5 of (|base| + reach), e and tmax by 1e-6: far beyond float32 rounding.
+                k0 = 0
+                if e < 1.0:
                     hi = n - 1
                     while k0 < hi:
                         mid = (k0 + hi) // 2
@@ -726,37 +670,103 @@ def _ambient_occlusion(nodes, links, parents, tris, leaves, points, shading, geo
                             hi = mid
                         else:
                             k0 = mid + 1
-                    cleared = 0
-                    for k in range(k0, n):
-                        w0 = dx[k] * e0x + dy[k] * e0y + dz[k] * e0z
-                        w1 = dx[k] * e1x + dy[k] * e1y + dz[k] * e1z
-                        w2 = dx[k] * e2x + dy[k] * e2y + dz[k] * e2z
-                        hit = (w0 >= 0.0) & (w1 >= 0.0) & (w2 >= 0.0) & (vol <= tmax * (w0 + w1 + w2)) & \
-                            (el[k] <= e) & (alive[k] != 0)
-                        cleared += hit
-                        alive[k] = alive[k] & ~np.uint8(hit)
-                    left -= cleared
-                    if left == 0:
+                reach = max(abs(rx0), abs(rx1), abs(ry0), abs(ry1), abs(rz0), abs(rz1))
+                pad = 1e-5 * reach + 1e-30
+                grow = 1e-5 * (abs(base) + reach) if abs(base) < math.inf else 0.0
+                bx0 = np.float32(rx0 - pad)
+                by0 = np.float32(ry0 - pad)
+                bz0 = np.float32(rz0 - pad)
+                bx1 = np.float32(rx1 + pad)
+                by1 = np.float32(ry1 + pad)
+                bz1 = np.float32(rz1 + pad)
+                nx32 = np.float32(nodes[node, 6])
+                ny32 = np.float32(nodes[node, 7])
+                nz32 = np.float32(nodes[node, 8])
+                base32 = np.float32(base + grow)
+                e32 = np.float32(e * (1.0 + 1e-6) + 1e-6)
+                t32 = np.float32(tmax * (1.0 + 1e-6))
+                found = False
+                for a in range(k0, n, 16):
+                    for k in range(a, min(a + 16, n)):
+                        ta = bx0 * fix[k]
+                        tb = bx1 * fix[k]
+                        near = ta if ta < tb else tb
+                        far = tb if ta < tb else ta
+                        ta = by0 * fiy[k]
+                        tb = by1 * fiy[k]
+                        lo = ta if ta < tb else tb
+                        hi32 = tb if ta < tb else ta
+                        near = lo if lo > near else near
+                        far = hi32 if hi32 < far else far
+                        ta = bz0 * fiz[k]
+                        tb = bz1 * fiz[k]
+                        lo = ta if ta < tb else tb
+                        hi32 = tb if ta < tb else ta
+                        near = lo if lo > near else near
+                        far = hi32 if hi32 < far else far
+                        nd = fdx[k] * nx32 + fdy[k] * ny32 + fdz[k] * nz32
+                        tp = base32 / nd
+                        far = tp if (nd > zero32) & (tp < far) else far
+                        near = tp if (nd < zero32) & (tp > near) else near
+                        found |= (near <= far) & (far >= zero32) & (near <= t32) & (alive[k] != 0) & \
+                            (fel[k] <= e32) & ((nd != zero32) | (base32 >= zero32))
+                    if found:
                         break
-            ao[f] = left / n
-            if want_bent:
-                sumx = 0.0
-                sumy = 0.0
-                sumz = 0.0
-                for k in range(n):
-                    w = np.float64(alive[k])
-                    sumx += w * dx[k]
-                    sumy += w * dy[k]
-                    sumz += w * dz[k]
-                length = math.sqrt(sumx * sumx + sumy * sumy + sumz * sumz)
-                if left > 0 and length > 0.0:
-                    bent[f, 0] = sumx / length
-                    bent[f, 1] = sumy / length
-                    bent[f, 2] = sumz / length
-                else:
-                    bent[f, 0] = sx
-                    bent[f, 1] = sy
-                    bent[f, 2] = sz
+                if not found:
+                    continue
+            first = links[node, 0]
+            size = links[node, 1]
+            if size == 0:
+                stack[sp] = first
+                stack[sp + 1] = node + 1
+                sp += 2
+                continue
+            for t in range(first, first + size):
+                ok, e, vol, e0x, e0y, e0z, e1x, e1y, e1z, e2x, e2y, e2z = _triangle_cone(
+                    tris[t, 0] - ox, tris[t, 1] - oy, tris[t, 2] - oz, tris[t, 3] - ox, tris[t, 4] - oy,
+                    tris[t, 5] - oz, tris[t, 6] - ox, tris[t, 7] - oy, tris[t, 8] - oz, sx, sy, sz, gx, gy, gz,
+                    tmax2, pm[n - 1])
+                if not ok:
+                    continue
+                k0 = 0
+                hi = n - 1
+                while k0 < hi:
+                    mid = (k0 + hi) // 2
+                    if pm[mid] <= e:
+                        hi = mid
+                    else:
+                        k0 = mid + 1
+                cleared = 0
+                for k in range(k0, n):
+                    w0 = dx[k] * e0x + dy[k] * e0y + dz[k] * e0z
+                    w1 = dx[k] * e1x + dy[k] * e1y + dz[k] * e1z
+                    w2 = dx[k] * e2x + dy[k] * e2y + dz[k] * e2z
+                    hit = (w0 >= 0.0) & (w1 >= 0.0) & (w2 >= 0.0) & (vol <= tmax * (w0 + w1 + w2)) & \
+                        (el[k] <= e) & (alive[k] != 0)
+                    cleared += hit
+                    alive[k] = alive[k] & ~np.uint8(hit)
+                left -= cleared
+                if left == 0:
+                    break
+        ao[f] = left / n
+        if want_bent:
+            sumx = 0.0
+            sumy = 0.0
+            sumz = 0.0
+            for k in range(n):
+                w = np.float64(alive[k])
+                sumx += w * dx[k]
+                sumy += w * dy[k]
+                sumz += w * dz[k]
+            length = math.sqrt(sumx * sumx + sumy * sumy + sumz * sumz)
+            if left > 0 and length > 0.0:
+                bent[f, 0] = sumx / length
+                bent[f, 1] = sumy / length
+                bent[f, 2] = sumz / length
+            else:
+                bent[f, 0] = sx
+                bent[f, 1] = sy
+                bent[f, 2] = sz
 
 
 def _check_samples(points, shading, geometric, valid, keys):
@@ -841,42 +851,48 @@ def fan_directions(shading, geometric, keys, rays: int) -> np.ndarray:
 
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
 def _thickness(grid, points, shading, geometric, valid, keys, n, tmax, offset, cos_t, sin_t, out, hits):
+    for blk in prange((points.shape[0] + BLOCK - 1) // BLOCK):
+        _thickness_block(blk, grid, points, shading, geometric, valid, keys, n, tmax, offset, cos_t, sin_t, out,
+                         hits)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _thickness_block(blk, grid, points, shading, geometric, valid, keys, n, tmax, offset, cos_t, sin_t, out, hits):
+    """_thickness's samples of block blk, apart from the parallel loop for the reason _ao_block gives."""
     count = points.shape[0]
-    blocks = (count + BLOCK - 1) // BLOCK
-    for blk in prange(blocks):
-        dx = np.empty(n)
-        dy = np.empty(n)
-        dz = np.empty(n)
-        for f in range(blk * BLOCK, min(count, (blk + 1) * BLOCK)):
-            out[f] = 0.0
-            hits[f] = 0
-            if not valid[f]:
-                continue
-            gx = -geometric[f, 0]
-            gy = -geometric[f, 1]
-            gz = -geometric[f, 2]
-            sx = -shading[f, 0]
-            sy = -shading[f, 1]
-            sz = -shading[f, 2]
-            if not (sx * gx + sy * gy + sz * gz > 0.0):
-                sx = gx
-                sy = gy
-                sz = gz
-            ox = points[f, 0] + offset * gx
-            oy = points[f, 1] + offset * gy
-            oz = points[f, 2] + offset * gz
-            _fan(keys[f], n, cos_t, sin_t, sx, sy, sz, gx, gy, gz, dx, dy, dz)
-            total = 0.0
-            m = 0
-            lift = offset * (gx * sx + gy * sy + gz * sz)  # the origin's own depth below the surface point
-            for k in range(n):
-                t, tri, b1, b2 = cast_first(grid, ox, oy, oz, dx[k], dy[k], dz[k], tmax, 0.0, 0.0, 0.0, False)
-                if tri >= 0:
-                    total += lift + t * (dx[k] * sx + dy[k] * sy + dz[k] * sz)
-                    m += 1
-            hits[f] = m
-            if m > 0:
-                out[f] = total / m
+    dx = np.empty(n)
+    dy = np.empty(n)
+    dz = np.empty(n)
+    for f in range(blk * BLOCK, min(count, (blk + 1) * BLOCK)):
+        out[f] = 0.0
+        hits[f] = 0
+        if not valid[f]:
+            continue
+        gx = -geometric[f, 0]
+        gy = -geometric[f, 1]
+        gz = -geometric[f, 2]
+        sx = -shading[f, 0]
+        sy = -shading[f, 1]
+        sz = -shading[f, 2]
+        if not (sx * gx + sy * gy + sz * gz > 0.0):
+            sx = gx
+            sy = gy
+            sz = gz
+        ox = points[f, 0] + offset * gx
+        oy = points[f, 1] + offset * gy
+        oz = points[f, 2] + offset * gz
+        _fan(keys[f], n, cos_t, sin_t, sx, sy, sz, gx, gy, gz, dx, dy, dz)
+        total = 0.0
+        m = 0
+        lift = offset * (gx * sx + gy * sy + gz * sz)  # the origin's own depth below the surface point
+        for k in range(n):
+            t, tri, b1, b2 = cast_first(grid, ox, oy, oz, dx[k], dy[k], dz[k], tmax, 0.0, 0.0, 0.0, False)
+            if tri >= 0:
+                total += lift + t * (dx[k] * sx + dy[k] * sy + dz[k] * sz)
+                m += 1
+        hits[f] = m
+        if m > 0:
+            out[f] = total / m
 
 
 def thickness(grid, points, shading, geometric, valid, keys, rays: int, distance: float,
