@@ -222,8 +222,12 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
     channels = 4 + 3 * len(aux)
     bands = _bands(low.corner_uvs, width, height, sub, channels)
     # Padding reaches `padding` texels, so each band is baked with that many rows of halo on both sides and
-    # only its own rows are kept: the result is the same as one whole-image pass.
+    # only its own rows are kept: the result is the same as one whole-image pass. Each row is cast once: a band
+    # casts the rows below the last one its predecessor cast, and takes the rows above from the predecessor's
+    # buffer (casting every halo again cost a 16-sample 2048² bake 16% more rays, over its 11 bands).
     halo = 0 if settings.fill else settings.padding
+    cast_end = 0  # rows [0, cast_end) are cast and accumulated; the last window's are in band_buffer
+    window_start = 0
     background = FLAT_TANGENT if settings.space == "tangent" else (0.0, 0.0, 0.0)
     images: dict[str, np.ndarray] = {}
     covered = np.zeros((height, width), np.bool_)
@@ -250,8 +254,9 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
     with prof.stage("GenerateNormalMap"):
         for band_index, (r0, r1) in enumerate(bands):
             a, b = max(0, r0 - halo), min(height, r1 + halo)
+            fresh = max(a, cast_end)  # rows [a, fresh) were cast by earlier bands
             with prof.stage("FragmentTriangle", low.triangle_count):
-                frags = fragment(low.corner_uvs, width, height, sub, (a, b))
+                frags = fragment(low.corner_uvs, width, height, sub, (fresh, b))
             fragments_total += len(frags)
             if len(value_store) < len(frags):
                 value_store = np.empty((int(len(frags) * 1.1) + 1, channels), np.float32)
@@ -270,7 +275,7 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
                         hit_tri, hit_bary, hit_dist, hit_kind = cast_grouped(
                             plan, group_grids, settings.rays, part, low_corners, low_normals, cage_corners, front,
                             back, settings.ignore_backfaces, high_corners)
-                tally.add(part.texel, r0 * width, r1 * width, hit_kind, hit_dist)
+                tally.add(part.texel, fresh * width, b * width, hit_kind, hit_dist)
                 with prof.stage("ShadeNormals", len(part)):
                     shade_normals(hit_tri, hit_bary, part, high_normals, low_normals, tangents, signs,
                                   settings.space, settings.bitangent == "per-vertex", settings.green_up,
@@ -283,9 +288,14 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
                 done = (band_index + (start + len(part)) / max(len(frags), 1)) / len(bands)
                 report_progress("raycast", 0.05 + 0.8 * done)
             buffer, coverage = band_buffer[:(b - a) * width], band_coverage[:(b - a) * width]
+            kept = (fresh - a) * width  # rows [a, fresh), moved up from the last window (numpy copes with overlap)
+            if kept:
+                buffer[:kept] = band_buffer[(a - window_start) * width:(fresh - window_start) * width]
+                coverage[:kept] = band_coverage[(a - window_start) * width:(fresh - window_start) * width]
             if band_index > 0:
-                buffer.fill(0.0)
-                coverage.fill(0.0)
+                buffer[kept:].fill(0.0)
+                coverage[kept:].fill(0.0)
+            cast_end, window_start = b, a
             with prof.stage("Accumulate", len(frags)):
                 accumulate(frags, values, buffer, coverage, first_texel=a * width)
             del frags, values
@@ -363,7 +373,8 @@ class RayTally:
         self.largest = 0.0
 
     def add(self, texel: np.ndarray, lo: int, hi: int, kind: np.ndarray, distance: np.ndarray) -> None:
-        """Count the samples whose texel lies in [lo, hi) (a band's own rows; its halo counts in its neighbours)."""
+        """Count the samples whose texel lies in [lo, hi) (the rows a band cast; zero-area pieces, texel -1, are
+        not counted)."""
         from .raycast import tally_hits
 
         (cast, front, back, fallback), largest, histogram = tally_hits(

@@ -126,20 +126,23 @@ def test_green_down_flips_only_the_green_channel(spot):
     np.testing.assert_allclose(up[..., 1], 1 - down[..., 1], atol=1e-6)
 
 
-@pytest.mark.parametrize("padding, fill", [(16, False), (0, False), (3, True)])
-def test_banded_bake_equals_the_whole_image_bake(spot, monkeypatch, padding, fill):
-    """Bands with a halo of `padding` rows give the same maps as one pass over the whole image."""
+@pytest.mark.parametrize("padding, fill, bands", [(16, False, 7), (16, False, 20), (0, False, 7), (3, True, 7)])
+def test_banded_bake_equals_the_whole_image_bake(spot, monkeypatch, padding, fill, bands):
+    """Bands with a halo of `padding` rows give the same maps as one pass over the whole image, and cast each
+    fragment once: a band takes its halo rows from the band before. With 20 bands, a band (13 rows) is thinner
+    than its halo."""
     import baker.pipeline as pipeline
 
     low, high = spot
     settings = BakeSettings(size=256, front=0.06, back=0.06, padding=padding, fill=fill, maps="normal,miss")
     whole = bake(low, high, settings)
-    monkeypatch.setattr(pipeline, "MAX_BUFFER_BYTES_PER_BAND", 256 * 256 * 5 * 4 // 7)
+    monkeypatch.setattr(pipeline, "MAX_BUFFER_BYTES_PER_BAND", 256 * 256 * 5 * 4 // bands)
     banded = bake(low, high, settings)
-    assert banded.report["bands"] >= 7
+    assert banded.report["bands"] >= bands
     for name in ("normal", "miss"):
         np.testing.assert_array_equal(banded.images[name], whole.images[name])
     assert banded.report["rays"]["cast"] == whole.report["rays"]["cast"]
+    assert banded.report["fragments"] == whole.report["fragments"]
 
 
 def test_bake_files_streams_png_maps_band_by_band_to_the_same_codes(spot, meshes, tmp_path, monkeypatch):
