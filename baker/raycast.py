@@ -482,30 +482,46 @@ def cast_samples(grid, rule: str, frags, low_corners, low_normals, cage_corners=
 @njit(cache=True, nogil=True, parallel=True)
 def _tally(texel, lo, hi, kind, dist, back, scale, bins):
     """Counts over the samples whose texel is in [lo, hi): cast, front hits, back hits, fallbacks, the largest
-    |distance| of a ray hit and the histogram of ray-hit distances. Integer sums: the same on any thread count."""
+    |distance| of a ray hit and the histogram of ray-hit distances. Integer sums: the same on any thread count.
+    Each block counts in scalars and a histogram of its own, written out once (counting into the shared arrays
+    took 8 to 14 ms per million samples against 4.7; a 16-sample 2048² bake tallies 39 million)."""
     n = texel.shape[0]
     blocks = max(1, min(64, n // 65536))
     part = np.zeros((blocks, 4), np.int64)
     largest = np.zeros(blocks, np.float32)
     hist = np.zeros((blocks, bins), np.int64)
     for b in prange(blocks):
+        cast = 0
+        front = 0
+        behind = 0
+        fallback = 0
+        big = np.float32(0.0)
+        counts = np.zeros(bins, np.int64)
         for f in range(n * b // blocks, n * (b + 1) // blocks):
             if not (texel[f] >= lo and texel[f] < hi):
                 continue
-            part[b, 0] += 1
+            cast += 1
             if kind[f] == 2:
-                part[b, 3] += 1
+                fallback += 1
             if kind[f] != 1:
                 continue
             d = dist[f]
             if d > 0:
-                part[b, 1] += 1
+                front += 1
             else:
-                part[b, 2] += 1
-            largest[b] = max(largest[b], abs(d))
+                behind += 1
+            if abs(d) > big:
+                big = abs(d)
             x = (d + back) * scale  # float32, as numpy computed it before
             k = int(x) if x > 0 else 0
-            hist[b, min(k, bins - 1)] += 1
+            counts[min(k, bins - 1)] += 1
+        part[b, 0] = cast
+        part[b, 1] = front
+        part[b, 2] = behind
+        part[b, 3] = fallback
+        largest[b] = big
+        for j in range(bins):
+            hist[b, j] = counts[j]
     return part.sum(axis=0), largest.max(), hist.sum(axis=0)
 
 
