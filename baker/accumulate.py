@@ -22,12 +22,13 @@ def new_buffer(texels: int, maps: int = 0) -> tuple[np.ndarray, np.ndarray]:
 @njit(cache=True, nogil=True)
 def _texel_bounds(texel, first_texel, texels, parts):
     """parts + 1 texel bounds that split the fragments into runs of about equal size (by a histogram of 4096
-    texel ranges, over at most about 2**20 evenly spaced fragments), so each thread of _accumulate gets its share.
+    texel ranges, over at most about 2**16 evenly spaced fragments), so each thread of _accumulate gets its share.
     The bounds only balance the work: any bounds give the same sums."""
     bins = 4096
     width = max(1, (texels + bins - 1) // bins)
     counts = np.zeros(bins + 1, np.int64)
-    stride = max(1, texel.shape[0] >> 20)  # measured: the full scan took 0.42 s of a 16-sample 2048² bake
+    # measured on a 16-sample 2048² bake: the full scan took 0.42 s, one of 2**20 fragments 0.13 s
+    stride = max(1, texel.shape[0] >> 16)
     for f in range(0, texel.shape[0], stride):
         if texel[f] >= 0:
             counts[(texel[f] - first_texel) // width] += 1
