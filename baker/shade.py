@@ -34,10 +34,11 @@ def _shade_normals(hit_tri, hit_bary, frag_tri, frag_bary, high_nrm, low_nrm, lo
             for c in range(4):
                 values[f, c] = 0.0
             continue
-        vx /= length
-        vy /= length
-        vz /= length
-        if space == 1:
+        if space == 0:
+            vx /= length
+            vy /= length
+            vz /= length
+        else:  # _encode_one normalises its result whatever the length of v: 8% off, Spot bit for bit the same
             t = frag_tri[f]
             b1 = np.float64(frag_bary[f, 0])
             b2 = np.float64(frag_bary[f, 1])
