@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, prange
+from numba import get_num_threads, njit, prange
 
 MAX_VERTS = 10  # a triangle clipped to a band, then to a column, has at most 7 vertices
 
@@ -62,7 +62,12 @@ def fragment(corner_uvs: np.ndarray, width: int, height: int, sub: int = 1,
     n = int(starts[-1])
     out = Fragments(np.empty(n, np.int64), np.empty(n, np.float32), np.empty(n, np.int32),
                     np.empty((n, 2), np.float32))
-    _write(xy, gw, y0, y1, sub, width, starts, out.texel, out.area, out.triangle, out.bary)
+    # Runs of triangles with about equal numbers of fragments, a few per thread: a band's triangles can be one
+    # run of indices (a UV sphere's rows), which an even split by index would give to one thread.
+    parts = max(1, min(len(xy), 4 * get_num_threads()))
+    runs = np.searchsorted(starts[:-1], n * np.arange(parts + 1, dtype=np.int64) // parts).astype(np.int64)
+    runs[-1] = len(xy)
+    _write(xy, gw, y0, y1, sub, width, starts, runs, out.texel, out.area, out.triangle, out.bary)
     return out
 
 
@@ -200,9 +205,17 @@ def _count(xy, gw, y0, y1):
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _write(xy, gw, y0, y1, sub, width, starts, texel, area, triangle, bary):
+def _write(xy, gw, y0, y1, sub, width, starts, runs, texel, area, triangle, bary):
+    """Each triangle's fragments into its own range starts[t]:starts[t + 1]; triangles [runs[p], runs[p + 1])
+    are one parallel task."""
     inv_sub2 = 1.0 / (sub * sub)
-    for t in prange(xy.shape[0]):
+    for p in prange(runs.shape[0] - 1):
+        _write_run(xy, gw, y0, y1, sub, width, starts, runs[p], runs[p + 1], inv_sub2, texel, area, triangle, bary)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _write_run(xy, gw, y0, y1, sub, width, starts, first, last, inv_sub2, texel, area, triangle, bary):
+    for t in range(first, last):
         tri = xy[t]
         if not _valid(tri):
             continue
