@@ -110,6 +110,22 @@ def resolve_normals(buffer: np.ndarray, background=(0.0, 0.0, 0.0)) -> tuple[np.
     return out, covered
 
 
+@njit(cache=True, nogil=True, parallel=True)
+def _missed(buffer, coverage, first, out):
+    for p in prange(out.shape[0]):
+        out[p] = coverage[first + p] > 0.0 and buffer[first + p, WEIGHT] <= 0.0
+
+
+def missed_texels(buffer: np.ndarray, coverage: np.ndarray, first: int, out: np.ndarray) -> None:
+    """out[p] = texel first + p is covered by some fragment but no ray hit it: coverage > 0 and weight <= 0.
+
+    Written straight into the caller's rows (numpy's expression over a 4096² band took 35 to 75 ms, one thread
+    and two temporaries)."""
+    if not (0 <= first and first + out.shape[0] <= buffer.shape[0] == coverage.shape[0]):
+        raise ValueError("out must fit in the buffer from `first` on")
+    _missed(buffer, coverage, int(first), out)
+
+
 def resolve_channels(buffer: np.ndarray, first: int, count: int = 3) -> np.ndarray:
     """Weighted mean of channels [first, first + count): sum divided by the weight; zero where nothing hit."""
     weight = buffer[:, WEIGHT:WEIGHT + 1]

@@ -159,7 +159,7 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
     sink: takes the maps it wants band by band, top to bottom, as they are finished (bake_files streams PNG
     maps to their files this way); those maps are then absent from the result's images.
     """
-    from .accumulate import accumulate, new_buffer, resolve_channels, resolve_normals
+    from .accumulate import accumulate, missed_texels, new_buffer, resolve_channels, resolve_normals
     from .fragment import fragment
     from .maps import REGISTRY, Hits, SampleContext, accumulated
     from .raycast import cast_samples
@@ -304,7 +304,7 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
                 encoded = encoded.reshape(b - a, width, 3)
                 band_covered = band_covered.reshape(b - a, width)
             covered[r0:r1] = band_covered[r0 - a:r1 - a]
-            missed[r0:r1] = ((coverage > 0) & (buffer[:, 3] <= 0)).reshape(b - a, width)[r0 - a:r1 - a]
+            missed_texels(buffer, coverage, (r0 - a) * width, missed[r0:r1].reshape(-1))
             with prof.stage("FilterUncastPixels", 1):
                 encoded = _pad(encoded, band_covered, settings)
             keep("normal", encoded, r0, r1, a)

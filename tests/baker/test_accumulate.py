@@ -49,3 +49,21 @@ def test_accumulate_is_the_same_on_one_thread():
     numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
     np.testing.assert_array_equal(results[0][0], results[1][0])
     np.testing.assert_array_equal(results[0][1], results[1][1])
+
+
+def test_missed_texels_equal_numpys_expression():
+    """Covered by a fragment (coverage > 0) but hit by no ray (weight <= 0), NaN and zero included, from an offset."""
+    from baker.accumulate import missed_texels
+
+    rng = np.random.default_rng(11)
+    buffer, coverage = new_buffer(50_000)
+    buffer[:, WEIGHT] = rng.choice(np.array([0.0, 0.0, 0.5, -0.0, np.nan], np.float32), len(buffer))
+    coverage[:] = rng.choice(np.array([0.0, 0.25, 1.0, np.nan], np.float32), len(coverage))
+    first = 1234
+    out = np.ones(40_000, np.bool_)
+    missed_texels(buffer, coverage, first, out)
+    want = (coverage > 0) & (buffer[:, WEIGHT] <= 0)
+    np.testing.assert_array_equal(out, want[first:first + len(out)])
+    assert out.any() and not out.all()
+    with pytest.raises(ValueError):
+        missed_texels(buffer, coverage, 20_000, out)
