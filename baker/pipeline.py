@@ -651,6 +651,11 @@ def keep_freed_memory() -> bool:
     A fresh page costs a fault and a kernel zeroing (about 1 GB/s here); glibc maps every array over 32 MiB
     afresh, so each bake paid for its buffers again (measured: 7,900 faults per warm Spot 2048² bake; 4
     after this). glibc only; elsewhere it does nothing and returns False.
+
+    One arena for every thread, too: glibc gives a new thread an arena of its own, whose heap starts empty, so
+    a bake on a new thread (the daemon's connection threads, Dramatiq's worker threads) faulted its buffers in
+    again (measured: 6,500 to 26,000 faults per warm Spot 4096² bake on a new thread, and 0.3 to 1 s; 16 to 25
+    with one arena).
     """
     import ctypes
     import ctypes.util
@@ -660,8 +665,9 @@ def keep_freed_memory() -> bool:
         return False
     try:
         libc = ctypes.CDLL(name)
-        m_trim_threshold, m_mmap_max = -1, -4
-        return bool(libc.mallopt(m_mmap_max, 0)) and bool(libc.mallopt(m_trim_threshold, 1 << 30))
+        m_trim_threshold, m_mmap_max, m_arena_max = -1, -4, -8
+        return (bool(libc.mallopt(m_mmap_max, 0)) and bool(libc.mallopt(m_trim_threshold, 1 << 30))
+                and bool(libc.mallopt(m_arena_max, 1)))
     except (OSError, AttributeError):
         return False
 

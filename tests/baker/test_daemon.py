@@ -40,27 +40,37 @@ def test_daemon_bakes_the_same_files_and_reports_errors(env, meshes, tmp_path):
     assert run(env, "daemon", "stop").stdout.strip() == "bake daemon stopped"
 
 
-def test_keep_freed_memory_stops_refaulting_big_arrays():
+@pytest.mark.parametrize("where", ["main", "new-thread"])
+def test_keep_freed_memory_stops_refaulting_big_arrays(where):
     """In a fresh process, after keep_freed_memory a freed 64 MiB array's pages serve the next one: the second
-    allocation and write takes (almost) no page faults, where plain glibc unmaps and faults every page again."""
+    allocation and write takes (almost) no page faults, where plain glibc unmaps and faults every page again.
+    The same when each allocation happens on a thread of its own, as the daemon's bakes do: glibc would give
+    each new thread an arena whose heap starts empty."""
     import subprocess
     import sys
 
     code = """
-import resource, sys
+import resource, sys, threading
 import numpy as np
 from baker.pipeline import keep_freed_memory
 if sys.argv[1] == "keep":
     assert keep_freed_memory()
 faults = []
-for _ in range(3):
+def once():
     before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     a = np.empty(64 << 20, np.uint8)
     a.fill(1)
     del a
     faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+for _ in range(3):
+    if sys.argv[2] == "main":
+        once()
+    else:
+        t = threading.Thread(target=once)
+        t.start()
+        t.join()
 print(faults[-1])
 """
-    plain, kept = (int(subprocess.run([sys.executable, "-c", code, mode], capture_output=True, text=True,
+    plain, kept = (int(subprocess.run([sys.executable, "-c", code, mode, where], capture_output=True, text=True,
                                       check=True).stdout) for mode in ("plain", "keep"))
     assert kept < 100 and plain > 10 * max(kept, 1), (plain, kept)
