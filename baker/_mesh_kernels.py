@@ -7,7 +7,8 @@ from numba import njit, prange
 
 @njit(cache=True, nogil=True, parallel=True)
 def smooth_normals_kernel(positions, triangles):
-    """Angle-weighted vertex normals gathered per corner. The scatter runs on one thread; the rest in parallel."""
+    """Angle-weighted vertex normals gathered per corner, and which corners' normals cancel to zero (left 0).
+    The scatter runs on one thread; the rest in parallel."""
     t_count = triangles.shape[0]
     weighted = np.empty((t_count, 3, 3))
     for t in prange(t_count):
@@ -24,15 +25,20 @@ def smooth_normals_kernel(positions, triangles):
             nz /= length
         else:
             nx = ny = nz = 0.0
+        rest = math.pi  # the angles of a triangle sum to pi: the third costs no acos (a third of the kernel)
         for k in range(3):
-            p = positions[triangles[t, k]]
-            q = positions[triangles[t, (k + 1) % 3]]
-            r = positions[triangles[t, (k + 2) % 3]]
-            ux, uy, uz = q[0] - p[0], q[1] - p[1], q[2] - p[2]
-            vx, vy, vz = r[0] - p[0], r[1] - p[1], r[2] - p[2]
-            denom = math.sqrt((ux * ux + uy * uy + uz * uz) * (vx * vx + vy * vy + vz * vz))
-            cos = (ux * vx + uy * vy + uz * vz) / denom if denom > 0.0 else 1.0
-            angle = math.acos(min(1.0, max(-1.0, cos)))
+            if k < 2:
+                p = positions[triangles[t, k]]
+                q = positions[triangles[t, k + 1]]
+                r = positions[triangles[t, (k + 2) % 3]]
+                ux, uy, uz = q[0] - p[0], q[1] - p[1], q[2] - p[2]
+                vx, vy, vz = r[0] - p[0], r[1] - p[1], r[2] - p[2]
+                denom = math.sqrt((ux * ux + uy * uy + uz * uz) * (vx * vx + vy * vy + vz * vz))
+                cos = (ux * vx + uy * vy + uz * vz) / denom if denom > 0.0 else 1.0
+                angle = math.acos(min(1.0, max(-1.0, cos)))
+                rest -= angle
+            else:
+                angle = max(rest, 0.0)
             weighted[t, k, 0] = nx * angle
             weighted[t, k, 1] = ny * angle
             weighted[t, k, 2] = nz * angle
@@ -44,13 +50,15 @@ def smooth_normals_kernel(positions, triangles):
             vertex[v, 1] += weighted[t, k, 1]
             vertex[v, 2] += weighted[t, k, 2]
     out = np.empty((t_count, 3, 3), np.float32)
+    cancelled = np.empty((t_count, 3), np.bool_)
     for t in prange(t_count):
         for k in range(3):
             v = triangles[t, k]
             length = math.sqrt(vertex[v, 0] ** 2 + vertex[v, 1] ** 2 + vertex[v, 2] ** 2)
+            cancelled[t, k] = not (length > 0.0)
             for c in range(3):
                 out[t, k, c] = vertex[v, c] / length if length > 0.0 else 0.0
-    return out
+    return out, cancelled
 
 
 @njit(cache=True, nogil=True, parallel=True)

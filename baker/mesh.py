@@ -81,6 +81,11 @@ def smooth_normals(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
 
     Corners are grouped by position index, so split UVs do not split the normal. Returns (T, 3, 3) float32.
     """
+    return smooth_normals_cancelled(positions, triangles)[0]
+
+
+def smooth_normals_cancelled(positions: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """smooth_normals, and a (T, 3) mask of the corners whose normals cancel to zero (left zero there)."""
     positions = np.ascontiguousarray(positions, np.float64)
     triangles = np.ascontiguousarray(triangles, np.int64)
     if len(triangles) and not (0 <= triangles.min() and triangles.max() < len(positions)):

@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from baker.errors import MeshError
-from baker.mesh import Material, Mesh, smooth_normals
+from baker.mesh import Material, Mesh, smooth_normals_cancelled
 
 # A triangle whose corner-0 angle has a sine below this has zero area up to float64 rounding
 # (exactly collinear corners, repeated corners), not merely a thin triangle.
@@ -261,8 +261,7 @@ def finish(
 
 def _smooth(positions: np.ndarray, triangles: np.ndarray, face_n: np.ndarray) -> np.ndarray:
     """baker.mesh.smooth_normals (float32), with the face normal where the smooth one cancels to zero."""
-    sm = smooth_normals(positions, triangles)
-    zero = np.einsum("tci,tci->tc", sm, sm) < 0.25
+    sm, zero = smooth_normals_cancelled(positions, triangles)  # the kernel's mask: no (T, 3, 3) pass here
     if zero.any():
         t = np.flatnonzero(zero.any(axis=1))
         fn = face_n[t] / np.sqrt(rowdot(face_n[t], face_n[t]))[:, None]
