@@ -24,6 +24,12 @@ Progress = Callable[[str, float], None]  # (stage name, fraction of the whole ba
 CancelCheck = Callable[[], bool]  # returns True when the bake should stop; bake raises baker.errors.Canceled
 
 MAX_FRAGMENTS_PER_BAND = 1 << 22  # about 100 MB of fragment, hit and value arrays per band
+# A one-shot `meshbake bake` bakes in smaller bands, for a lower peak: Spot 2048² peaked at 476 MiB in one band and
+# 330 MiB in three, Spot 4096² at 686 and 368 MiB, in the same time within this machine's noise. A process that
+# keeps its heap for the next bake (keep_freed_memory: the daemon, workers) pays per band instead (measured: a
+# warm Spot 4096² bake took 1.50 s in 3 bands, 1.92 s in 11), and uses the larger ones.
+FRESH_FRAGMENTS_PER_BAND = 1 << 20
+_heap_kept = False
 MAX_BUFFER_BYTES_PER_BAND = 256 << 20  # the band's accumulation buffer and coverage
 MAX_BAND_BYTES = 448 << 20  # all of one band: fragments, hits, values, buffer and the band's resolved images
 CHUNK = 1 << 20  # fragments per kernel call: the grain of progress reports and cancel checks
@@ -94,13 +100,14 @@ def _row_bytes(fragments: float, width: int, height: int, channels: int) -> floa
     return fragments / height * (40 + 4 * channels) + width * (4 * (channels + 1) + 4 * (channels - 1) + 8)
 
 
-def _bands(corner_uvs: np.ndarray, width: int, height: int, sub: int, channels: int) -> list[tuple[int, int]]:
+def _bands(corner_uvs: np.ndarray, width: int, height: int, sub: int, channels: int,
+           max_fragments: int = MAX_FRAGMENTS_PER_BAND) -> list[tuple[int, int]]:
     """Row bands that keep the fragment lists and the accumulation buffer of one band bounded.
 
     Fragments are estimated from the UV area (spread evenly over rows).
     """
     estimate = _fragments_estimate(corner_uvs, width, height, sub)
-    by_fragments = math.ceil(estimate / MAX_FRAGMENTS_PER_BAND)
+    by_fragments = math.ceil(estimate / max_fragments)
     by_buffer = math.ceil(width * height * (channels + 1) * 4 / MAX_BUFFER_BYTES_PER_BAND)
     by_total = math.ceil(height * _row_bytes(estimate, width, height, channels) / MAX_BAND_BYTES)
     n = max(1, by_fragments, by_buffer, by_total)
@@ -220,7 +227,9 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
     tally = RayTally(front, back, cage_corners is not None)
     fragments_total = 0
     channels = 4 + 3 * len(aux)
-    bands = _bands(low.corner_uvs, width, height, sub, channels)
+    # (estimate_memory counts the larger bands of a process that keeps its heap: never less than this bake needs)
+    bands = _bands(low.corner_uvs, width, height, sub, channels,
+                   MAX_FRAGMENTS_PER_BAND if _heap_kept else min(MAX_FRAGMENTS_PER_BAND, FRESH_FRAGMENTS_PER_BAND))
     # Padding reaches `padding` texels, so each band is baked with that many rows of halo on both sides and
     # only its own rows are kept: the result is the same as one whole-image pass. Each row is cast once: a band
     # casts the rows below the last one its predecessor cast, and takes the rows above from the predecessor's
@@ -663,13 +672,15 @@ def keep_freed_memory() -> bool:
     name = ctypes.util.find_library("c")
     if not name or "libc" not in name:
         return False
+    global _heap_kept
     try:
         libc = ctypes.CDLL(name)
         m_trim_threshold, m_mmap_max, m_arena_max = -1, -4, -8
-        return (bool(libc.mallopt(m_mmap_max, 0)) and bool(libc.mallopt(m_trim_threshold, 1 << 30))
-                and bool(libc.mallopt(m_arena_max, 1)))
+        _heap_kept = (bool(libc.mallopt(m_mmap_max, 0)) and bool(libc.mallopt(m_trim_threshold, 1 << 30))
+                      and bool(libc.mallopt(m_arena_max, 1)))
     except (OSError, AttributeError):
-        return False
+        _heap_kept = False
+    return _heap_kept
 
 
 def warm_up() -> None:

@@ -145,6 +145,28 @@ def test_banded_bake_equals_the_whole_image_bake(spot, monkeypatch, padding, fil
     assert banded.report["fragments"] == whole.report["fragments"]
 
 
+@pytest.mark.parametrize("kept", [False, True])
+def test_band_size_follows_whether_the_process_keeps_its_freed_pages(spot, monkeypatch, kept):
+    """A process that faults in every fresh page bakes in bands of at most FRESH_FRAGMENTS_PER_BAND fragments;
+    one that keeps its heap (keep_freed_memory) in the larger MAX_FRAGMENTS_PER_BAND. The band count is that
+    of the fragment estimate (the UV area in texels, a fifth more for chart edges) over the limit."""
+    import math
+
+    import baker.pipeline as pipeline
+    from baker.fragment import uv_area_texels
+
+    low, high = spot
+    monkeypatch.setattr(pipeline, "MAX_FRAGMENTS_PER_BAND", 1 << 16)
+    monkeypatch.setattr(pipeline, "FRESH_FRAGMENTS_PER_BAND", 1 << 13)
+    monkeypatch.setattr(pipeline, "_heap_kept", kept)
+    report = bake(low, high, BakeSettings(size=256, front=0.06, back=0.06)).report
+    estimate = float(np.nansum(uv_area_texels(low.corner_uvs, 256, 256))) * 1.2 + 1
+    limit = 1 << 16 if kept else 1 << 13
+    rows = math.ceil(256 / math.ceil(estimate / limit))
+    assert report["bands"] == math.ceil(256 / rows)
+    assert (report["bands"] == 1) == kept  # Spot at 256² is about 42,000 fragments
+
+
 def test_bake_files_streams_png_maps_band_by_band_to_the_same_codes(spot, meshes, tmp_path, monkeypatch):
     """bake_files encodes PNG maps band by band (no whole map held): the files decode to the codes of the
     whole-image bake's maps, rounded as the encoder documents, and low_baked.glb's texture too."""
