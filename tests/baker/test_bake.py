@@ -147,9 +147,9 @@ def test_banded_bake_equals_the_whole_image_bake(spot, monkeypatch, padding, fil
 
 @pytest.mark.parametrize("kept", [False, True])
 def test_band_size_follows_whether_the_process_keeps_its_freed_pages(spot, monkeypatch, kept):
-    """A process that faults in every fresh page bakes in bands of at most FRESH_FRAGMENTS_PER_BAND fragments;
-    one that keeps its heap (keep_freed_memory) in the larger MAX_FRAGMENTS_PER_BAND. The band count is that
-    of the fragment estimate (the UV area in texels, a fifth more for chart edges) over the limit."""
+    """A one-shot process bakes in bands of at most FRESH_FRAGMENTS_PER_BAND fragments, for a lower peak; one
+    that keeps its heap from bake to bake (keep_freed_memory) in the larger MAX_FRAGMENTS_PER_BAND. The band
+    count is that of the fragment estimate (the UV area in texels, a fifth more for chart edges) over the limit."""
     import math
 
     import baker.pipeline as pipeline
