@@ -3,8 +3,8 @@
 Runs whole `meshbake bake` commands (process start, imports, mesh loading and encoding included) on fixed pairs,
 reports the median wall time of several runs, the peak RSS and rays per second, and the stage profile of the
 last run. With --vs-blender PYTHON (a virtual environment's python that has bpy 5.0.1), Blender bakes the same
-pair in the same run and the ratio is printed. Results go to bench-results/<timestamp>.json and are compared
-with the previous file there.
+pair in the same run, as many times as ours, and the ratio of the medians is printed. Results go to
+bench-results/<timestamp>.json and are compared with the previous file there.
 
 Each case is timed twice: cold (a fresh process) and warm (the same command served by `meshbake daemon`).
 
@@ -118,9 +118,15 @@ def bench_case(name, low, high, size, extra, distance, runs, blender, daemon_env
                 cmd += ["--samples", extra[extra.index("--samples") + 1]]
             if "--maps" in extra and extra[extra.index("--maps") + 1] == "ao":  # compare AO with Blender's AO
                 cmd += ["--type", "AO", "--samples", extra[extra.index("--ao-rays") + 1]]
-            _, out = run_measured(cmd)
-            line = [ln for ln in out.splitlines() if ln.startswith("{")][-1]
-            row["blender_bake_s"] = json.loads(line)["bake_s"]
+            # As many runs as ours, and their median: on a shared machine one Blender run moved by up to 70%
+            # (Spot 2048²: 3.13 s and 5.44 s on the same day), which a single run would put into every ratio.
+            times = []
+            for _ in range(runs):
+                _, out = run_measured(cmd)
+                line = [ln for ln in out.splitlines() if ln.startswith("{")][-1]
+                times.append(json.loads(line)["bake_s"])
+            row["blender_runs_s"] = times
+            row["blender_bake_s"] = round(statistics.median(times), 4)
             row["speedup_vs_blender"] = round(row["blender_bake_s"] / row["median_s"], 2)
             if warm:
                 row["warm_speedup_vs_blender"] = round(row["blender_bake_s"] / row["warm_median_s"], 2)
