@@ -105,7 +105,9 @@ def bench_case(name, low, high, size, extra, distance, runs, blender, daemon_env
                 warm.append(time.perf_counter() - t0)
         row = {"case": name, "size": size, "options": extra, "runs": runs,
                "median_s": round(statistics.median(walls), 4), "min_s": round(min(walls), 4),
+               "runs_s": [round(w, 4) for w in walls],
                "warm_median_s": round(statistics.median(warm), 4) if warm else None,
+               "warm_runs_s": [round(w, 4) for w in warm],
                "peak_rss_mib": rss, "rays": report["rays"]["cast"],
                "rays_per_s": round(report["rays"]["cast"] / max(_stage(report, "RayCastVoxelGrid"), 1e-9)),
                "stages": {s["stage"]: s["self_s"] for s in report["stages"]}}
