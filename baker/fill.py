@@ -123,15 +123,42 @@ def _label_row(labels, start, count, cols, k, y):
 def _mean_of_filled(out, labels, y, x, k, acc):
     """out[y, x] <- mean of the 8-neighbours with label < k (filled before ring k), fixed order.
 
-    Plain 2-D indexing, no row views: a view costs reference counting per texel.
+    Plain 2-D indexing, no row views: a view costs reference counting per texel. Up to four channels sum in
+    float64 scalars, more in `acc`: LLVM must keep an array's elements in memory, as `out` might alias them, and
+    on Spot's 2048² normal map that cost a third of the ring values' time (measured: 57 ms against 37 ms for the
+    16 rings, the same sums in the same order).
     """
     h, w, c = out.shape
+    y0, y1 = max(y - 1, 0), min(y + 1, h - 1)
+    x0, x1 = max(x - 1, 0), min(x + 1, w - 1)
+    if c <= 4:
+        a0 = a1 = a2 = a3 = 0.0
+        n = 0
+        for yy in range(y0, y1 + 1):
+            for xx in range(x0, x1 + 1):
+                if labels[yy, xx] < k:  # (y, x) itself is unset or k, never < k
+                    n += 1
+                    a0 += out[yy, xx, 0]
+                    if c > 1:
+                        a1 += out[yy, xx, 1]
+                    if c > 2:
+                        a2 += out[yy, xx, 2]
+                    if c > 3:
+                        a3 += out[yy, xx, 3]
+        out[y, x, 0] = a0 / n
+        if c > 1:
+            out[y, x, 1] = a1 / n
+        if c > 2:
+            out[y, x, 2] = a2 / n
+        if c > 3:
+            out[y, x, 3] = a3 / n
+        return
     for ch in range(c):
         acc[ch] = 0.0
     n = 0
-    for yy in range(max(y - 1, 0), min(y + 1, h - 1) + 1):
-        for xx in range(max(x - 1, 0), min(x + 1, w - 1) + 1):
-            if labels[yy, xx] < k:  # (y, x) itself is unset or k, never < k
+    for yy in range(y0, y1 + 1):
+        for xx in range(x0, x1 + 1):
+            if labels[yy, xx] < k:
                 n += 1
                 for ch in range(c):
                     acc[ch] += out[yy, xx, ch]

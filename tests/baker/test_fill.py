@@ -46,7 +46,7 @@ def assert_matches_reference(values, covered, padding):
 def test_pad_matches_the_ring_by_ring_reference(seed):
     rng = np.random.default_rng(seed)
     h, w = rng.integers(1, 30, 2)
-    c = [1, 3, 4][seed % 3]
+    c = [1, 3, 4, 2, 6][seed % 5]  # up to 4 channels sum in scalars, more in an array: both paths
     values, covered = random_case(rng, h, w, c, rng.choice([0.02, 0.1, 0.4]))
     assert_matches_reference(values, covered, int(rng.integers(1, 8)))
 
@@ -65,7 +65,7 @@ def test_pad_matches_the_reference_on_chart_like_masks(seed):
 @given(
     h=st.integers(1, 18),
     w=st.integers(1, 18),
-    c=st.sampled_from([1, 3, 4]),
+    c=st.sampled_from([1, 2, 3, 4, 5]),
     padding=st.integers(0, 20),
     density=st.floats(0.0, 0.6),
     seed=st.integers(0, 2**32 - 1),
