@@ -134,6 +134,7 @@ CLIENT_COMMANDS = {
 
 
 def main(argv: list[str] | None = None) -> int:
+    own_process = argv is None  # the console script's call: this process exists for this one command
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["bake"]:
         from baker.daemon import try_bake  # standard library only: a warm daemon's client stays light
@@ -185,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "daemon":
         return daemon(args)
     if args.command == "bake":
-        return int(baker_cli.run(args) or 0)
+        return int(baker_cli.run(args, one_shot=own_process) or 0)
     if args.command in CLIENT_COMMANDS:
         return client_cli.run(args)
     parser.error(f"unknown command {args.command!r}")

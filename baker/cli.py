@@ -123,8 +123,11 @@ class _ProgressBar:
         sys.stderr.flush()
 
 
-def run(args: argparse.Namespace, cancel=None) -> int:
-    """Run a bake from parsed arguments. Returns the exit code."""
+def run(args: argparse.Namespace, cancel=None, one_shot: bool = False) -> int:
+    """Run a bake from parsed arguments. Returns the exit code.
+
+    one_shot: this process exists for this one bake (the command line's own process, not the daemon's or a
+    test's), so it takes pipeline.reuse_freed_memory's heap settings."""
     from pydantic import ValidationError
 
     from .errors import BakeError, Canceled
@@ -144,8 +147,10 @@ def run(args: argparse.Namespace, cancel=None) -> int:
         return fail(f"--memory-limit: {args.memory_limit!r} is not a size such as 1500M or 4G")
     threads = None
     try:
-        from .pipeline import bake_files
+        from .pipeline import bake_files, reuse_freed_memory
 
+        if one_shot:
+            reuse_freed_memory()
         if args.threads:
             import numba
 
@@ -177,12 +182,12 @@ def run(args: argparse.Namespace, cancel=None) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None, cancel=None) -> int:
+def main(argv: list[str] | None = None, cancel=None, one_shot: bool = False) -> int:
     parser = argparse.ArgumentParser(prog="meshbake bake", description="Bake maps from a high-poly mesh onto a "
                                      "low-poly mesh's UV layout.")
     add_arguments(parser)
-    return run(parser.parse_args(argv), cancel=cancel)
+    return run(parser.parse_args(argv), cancel=cancel, one_shot=one_shot)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(one_shot=True))

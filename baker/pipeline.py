@@ -655,7 +655,8 @@ def bake_loaded(low: Mesh, high: Mesh, outdir: str | Path, settings: BakeSetting
 
 def keep_freed_memory() -> bool:
     """For processes that bake again and again (the daemon, workers): serve big arrays from the heap and keep
-    pages that are freed, up to 1 GiB, instead of unmapping them.
+    pages that are freed, up to 1 GiB, instead of unmapping them; such a process then bakes in the larger bands
+    (MAX_FRAGMENTS_PER_BAND).
 
     A fresh page costs a fault and a kernel zeroing (about 1 GB/s here); glibc maps every array over 32 MiB
     afresh, so each bake paid for its buffers again (measured: 7,900 faults per warm Spot 2048² bake; 4
@@ -666,21 +667,37 @@ def keep_freed_memory() -> bool:
     again (measured: 6,500 to 26,000 faults per warm Spot 4096² bake on a new thread, and 0.3 to 1 s; 16 to 25
     with one arena).
     """
+    global _heap_kept
+    _heap_kept = _keep_heap()
+    return _heap_kept
+
+
+def reuse_freed_memory() -> bool:
+    """For a one-shot `meshbake bake` process: the same heap settings as keep_freed_memory, so the arrays that
+    one stage frees serve the next stage's instead of being unmapped and faulted in afresh, but the bands stay
+    small (FRESH_FRAGMENTS_PER_BAND), since there is no next bake to keep them for.
+
+    Measured on whole one-shot commands, interleaved, 6 runs each: the 1.3M-triangle sphere at 2048² took 28%
+    fewer page faults (62,600 against 87,400) and a median of 2.81 s against 3.20 s, for 7% more peak RSS (716
+    against 671 MiB); Spot at 2048² 24% fewer faults, 1.90 s against 1.94 s, 2% more RSS.
+    """
+    return _keep_heap()
+
+
+def _keep_heap() -> bool:
     import ctypes
     import ctypes.util
 
     name = ctypes.util.find_library("c")
     if not name or "libc" not in name:
         return False
-    global _heap_kept
     try:
         libc = ctypes.CDLL(name)
         m_trim_threshold, m_mmap_max, m_arena_max = -1, -4, -8
-        _heap_kept = (bool(libc.mallopt(m_mmap_max, 0)) and bool(libc.mallopt(m_trim_threshold, 1 << 30))
-                      and bool(libc.mallopt(m_arena_max, 1)))
+        return (bool(libc.mallopt(m_mmap_max, 0)) and bool(libc.mallopt(m_trim_threshold, 1 << 30))
+                and bool(libc.mallopt(m_arena_max, 1)))
     except (OSError, AttributeError):
-        _heap_kept = False
-    return _heap_kept
+        return False
 
 
 def warm_up() -> None:

@@ -52,3 +52,20 @@ def test_flags_win_over_the_environment(monkeypatch, tmp_path):
     assert config.workers == 2 and config.api_keys == ["a", "b", "c"] and config.max_map_size == 4096
     assert config.threads_per_worker(cores=16) == 8 and config.threads_per_worker(cores=1) == 1
     assert config.resolved_database_url == f"sqlite:///{tmp_path.resolve() / 'meshbake.db'}"
+
+
+def test_only_the_commands_own_process_bakes_as_a_one_shot(monkeypatch):
+    """The console script (main() reading sys.argv) tells the baker's CLI that its process exists for one bake,
+    so it takes the one-shot heap settings; a caller that passes its own argv (a test, an embedding program)
+    keeps its process as it is."""
+    import baker.cli
+    from api.cli import main
+
+    seen = []
+    monkeypatch.setattr(baker.cli, "run", lambda args, cancel=None, one_shot=False: seen.append(one_shot) or 0)
+    monkeypatch.setenv("MESHBAKE_DAEMON", "0")
+    argv = ["bake", "low.obj", "high.obj", "-o", "out"]
+    monkeypatch.setattr(sys, "argv", ["meshbake", *argv])
+    assert main() == 0
+    assert main(argv) == 0
+    assert seen == [True, False]

@@ -117,3 +117,20 @@ def test_help_lists_every_setting_with_its_description():
     for name, info in BakeSettings.model_fields.items():
         assert "--" + name.replace("_", "-") in text
     assert "2% of the low mesh" in text
+
+
+@pytest.mark.parametrize("one_shot", [False, True])
+def test_a_one_shot_bake_takes_the_heap_settings_and_a_callers_process_does_not(meshes, tmp_path, monkeypatch,
+                                                                                 one_shot):
+    """run(one_shot=True), the command line's own process, applies pipeline.reuse_freed_memory before the bake;
+    a caller's process (the daemon, a test, an embedding program) is left as it is."""
+    import baker.cli
+    import baker.pipeline as pipeline
+
+    calls = []
+    monkeypatch.setattr(pipeline, "reuse_freed_memory", lambda: calls.append(1) or True)
+    spot = meshes / "spot"
+    rc = baker.cli.main([str(spot / "spot_low.obj"), str(spot / "spot_high.obj"), "-o", str(tmp_path), "--size",
+                         "32", "--front", "0.06", "--back", "0.06", "--quiet"], one_shot=one_shot)
+    assert rc == 0
+    assert calls == ([1] if one_shot else [])

@@ -40,21 +40,25 @@ def test_daemon_bakes_the_same_files_and_reports_errors(env, meshes, tmp_path):
     assert run(env, "daemon", "stop").stdout.strip() == "bake daemon stopped"
 
 
+@pytest.mark.parametrize("how", ["keep", "reuse"])
 @pytest.mark.parametrize("where", ["main", "new-thread"])
-def test_keep_freed_memory_stops_refaulting_big_arrays(where):
+def test_keep_freed_memory_stops_refaulting_big_arrays(where, how):
     """In a fresh process, after keep_freed_memory a freed 64 MiB array's pages serve the next one: the second
     allocation and write takes (almost) no page faults, where plain glibc unmaps and faults every page again.
     The same when each allocation happens on a thread of its own, as the daemon's bakes do: glibc would give
-    each new thread an arena whose heap starts empty."""
+    each new thread an arena whose heap starts empty. reuse_freed_memory (a one-shot bake's process) does the
+    same, but leaves the bands small: it does not mark the heap as kept for a next bake."""
     import subprocess
     import sys
 
     code = """
 import resource, sys, threading
 import numpy as np
-from baker.pipeline import keep_freed_memory
+import baker.pipeline as pipeline
 if sys.argv[1] == "keep":
-    assert keep_freed_memory()
+    assert pipeline.keep_freed_memory() and pipeline._heap_kept
+elif sys.argv[1] == "reuse":
+    assert pipeline.reuse_freed_memory() and not pipeline._heap_kept
 faults = []
 def once():
     before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
@@ -72,5 +76,5 @@ for _ in range(3):
 print(faults[-1])
 """
     plain, kept = (int(subprocess.run([sys.executable, "-c", code, mode, where], capture_output=True, text=True,
-                                      check=True).stdout) for mode in ("plain", "keep"))
+                                      check=True).stdout) for mode in ("plain", how))
     assert kept < 100 and plain > 10 * max(kept, 1), (plain, kept)
