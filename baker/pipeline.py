@@ -686,13 +686,11 @@ def reuse_freed_memory() -> bool:
 
 def _keep_heap() -> bool:
     import ctypes
-    import ctypes.util
 
-    name = ctypes.util.find_library("c")
-    if not name or "libc" not in name:
-        return False
     try:
-        libc = ctypes.CDLL(name)
+        # glibc's soname: musl and macOS have no library of that name. (ctypes.util.find_library runs ldconfig,
+        # 12 ms here: a one-shot command's start-up.)
+        libc = ctypes.CDLL("libc.so.6")
         m_trim_threshold, m_mmap_max, m_arena_max = -1, -4, -8
         return (bool(libc.mallopt(m_mmap_max, 0)) and bool(libc.mallopt(m_trim_threshold, 1 << 30))
                 and bool(libc.mallopt(m_arena_max, 1)))
