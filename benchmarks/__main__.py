@@ -191,6 +191,40 @@ def cold_start(runs: int) -> dict:
     return {k: round(statistics.median(r[k] for r in rows), 4) for k in rows[0]}
 
 
+# The performance issue's acceptance bounds: (case, at least this many times faster than Blender's bake call).
+SPEED_TARGETS = [("spot-2048", 5), ("spot-4096", 10), ("sphere8-2048", 5)]
+SAMPLES_BOUND = 4  # 16 samples per texel cost at most this many times one sample
+MEMORY_TARGETS = [("sphere8-4096", 2048)]  # peak RSS below this many MiB
+
+
+def acceptance(by_case: dict) -> list[str]:
+    """One line per acceptance bound whose cases ran: the measured ratios, cold and warm, against the bound."""
+    def verdict(ok):
+        return "met" if ok else "not met"
+
+    lines = []
+    for case, bound in SPEED_TARGETS:
+        row = by_case.get(case)
+        if row and row.get("speedup_vs_blender"):
+            cold, warm = row["speedup_vs_blender"], row.get("warm_speedup_vs_blender")
+            met = [name for name, ratio in (("cold", cold), ("warm", warm)) if ratio and ratio >= bound]
+            lines.append(f"target {case}: at least {bound}x Blender: cold {cold}x" + (f", warm {warm}x" if warm else "")
+                         + (f" (met {' and '.join(met)})" if met else " (not met)"))
+    one, sixteen = by_case.get("spot-2048"), by_case.get("spot-2048-16spp")
+    if one and sixteen:
+        cold = sixteen["median_s"] / one["median_s"]
+        warm = (sixteen["warm_median_s"] / one["warm_median_s"] if one["warm_median_s"] and sixteen["warm_median_s"]
+                else None)
+        lines.append(f"target 16 samples: at most {SAMPLES_BOUND}x one sample: cold {cold:.2f}x"
+                     + (f", warm {warm:.2f}x" if warm else "") + f" ({verdict(cold <= SAMPLES_BOUND)} cold)")
+    for case, mib in MEMORY_TARGETS:
+        row = by_case.get(case)
+        if row:
+            lines.append(f"target {case}: peak below {mib} MiB: {row['peak_rss_mib']} MiB "
+                         f"({verdict(row['peak_rss_mib'] < mib)})")
+    return lines
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks")
     ap.add_argument("--quick", action="store_true", help="skip the 1.3M-triangle sphere")
@@ -225,7 +259,10 @@ def main(argv=None) -> int:
                 continue
             row = bench_case(*case, args.runs, args.vs_blender, daemon_env)
             rows.append(row)
-            ratio = f"  {row['speedup_vs_blender']}x vs Blender {row['blender_bake_s']} s" if args.vs_blender else ""
+            ratio = ""
+            if args.vs_blender:
+                warm_ratio = f", warm {row['warm_speedup_vs_blender']}x" if row.get("warm_speedup_vs_blender") else ""
+                ratio = f"  {row['speedup_vs_blender']}x{warm_ratio} vs Blender {row['blender_bake_s']} s"
             warm = f"  warm {row['warm_median_s']:6.3f} s" if row["warm_median_s"] else ""
             print(f"{row['case']:<30} {row['median_s']:8.3f} s{warm}  peak {row['peak_rss_mib']:5d} MiB  "
                   f"{row['rays_per_s'] / 1e6:6.1f} Mrays/s{ratio}", flush=True)
@@ -235,11 +272,8 @@ def main(argv=None) -> int:
             subprocess.run([sys.executable, "-c", "import sys; from api.cli import main; sys.exit(main())",
                             "daemon", "stop"], env=daemon_env, capture_output=True)
     by_case = {r["case"]: r for r in rows}
-    if "spot-2048" in by_case and "spot-2048-16spp" in by_case:  # the issue's bound: at most 4x
-        one, sixteen = by_case["spot-2048"], by_case["spot-2048-16spp"]
-        warm = (f", warm {sixteen['warm_median_s'] / one['warm_median_s']:.2f}x" if one["warm_median_s"]
-                and sixteen["warm_median_s"] else "")
-        print(f"16 samples cost {sixteen['median_s'] / one['median_s']:.2f}x one sample (whole command{warm})")
+    for line in acceptance(by_case):
+        print(line)
     RESULTS.mkdir(exist_ok=True)
     previous = sorted(RESULTS.glob("bench-*.json"))
     path = RESULTS / time.strftime("bench-%Y%m%d-%H%M%S.json")
