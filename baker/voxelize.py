@@ -3,7 +3,8 @@
 Every voxel that a triangle so much as touches lists it: each voxel of the triangle's bounding box is kept when
 the triangle/box separating-axis test (Akenine-Möller) finds no separating axis, with the box grown by a hair.
 The seed sliced triangles along voxel boundaries instead; the SAT over the bounding box lists the same voxels,
-is exact by construction, and is simple to check against brute force.
+is exact by construction, and is simple to check against brute force. A triangle that lies inside one voxel's
+slab on some axis skips the axes that cannot separate it there (`_touches`): the same decisions, fewer tests.
 
 Resolution rule: voxels along the longest axis n = 0.85·sqrt(T), clamped to [8, 1024], which gives the seed's
 150 for 31k triangles and keeps about three triangles per occupied voxel on surface meshes. The total voxel count
@@ -264,6 +265,63 @@ def _box_range(tri, origin, cell, dims):
     return x0, x1, y0, y1, z0, z1
 
 
+@njit(cache=True, inline="always")
+def _inside_slab(tri, k, c, h):
+    """1 when all three corners lie within c ± h on axis k (the box's face axis k then separates nothing), else 0."""
+    a = tri[0, k] - c
+    b = tri[1, k] - c
+    d = tri[2, k] - c
+    return 1 if min(a, b, d) >= -h and max(a, b, d) <= h else 0
+
+
+@njit(cache=True, inline="always")
+def _inside_flags(tri, origin, cell, h, x0, x1, y0, y1, z0, z1):
+    """Per axis, 1 when the triangle's bounding box spans one voxel there and the triangle lies inside that voxel's
+    slab (the same for every voxel of the box); 0 otherwise, and always 0 on an axis the box spans more of."""
+    fx = _inside_slab(tri, 0, origin[0] + (x0 + 0.5) * cell, h) if x0 == x1 else 0
+    fy = _inside_slab(tri, 1, origin[1] + (y0 + 0.5) * cell, h) if y0 == y1 else 0
+    fz = _inside_slab(tri, 2, origin[2] + (z0 + 0.5) * cell, h) if z0 == z1 else 0
+    return fx, fy, fz
+
+
+@njit(cache=True, inline="always")
+def _touches(tri, cx, cy, cz, h, fx, fy, fz):
+    """_tri_box_overlap, leaving out the axes that cannot separate (fx, fy, fz from _inside_flags).
+
+    A triangle inside the box's slab on axis k meets the box exactly when its projection along k meets the box's:
+    the face axes of the other two and the three edge axes cross(axis k, edge) decide, a subset of the 13 with the
+    same arithmetic. Inside two slabs, the third face axis alone decides; inside all three, it touches. On the
+    1.3M-triangle sphere, 57% of the triangles' boxes are one or two voxels and 35% are 2 × 2 × 1.
+    """
+    inside = fx + fy + fz
+    if inside == 0:
+        return _tri_box_overlap(tri, cx, cy, cz, h)
+    if inside == 3:
+        return True
+    v0 = (tri[0, 0] - cx, tri[0, 1] - cy, tri[0, 2] - cz)
+    v1 = (tri[1, 0] - cx, tri[1, 1] - cy, tri[1, 2] - cz)
+    v2 = (tri[2, 0] - cx, tri[2, 1] - cy, tri[2, 2] - cz)
+    for k, f in ((0, fx), (1, fy), (2, fz)):
+        if f == 0:
+            if min(v0[k], v1[k], v2[k]) > h or max(v0[k], v1[k], v2[k]) < -h:
+                return False
+    if inside == 2:
+        return True
+    e0 = (v1[0] - v0[0], v1[1] - v0[1], v1[2] - v0[2])
+    e1 = (v2[0] - v1[0], v2[1] - v1[1], v2[2] - v1[2])
+    e2 = (v0[0] - v2[0], v0[1] - v2[1], v0[2] - v2[2])
+    for e in (e0, e1, e2):
+        if fx == 1:
+            if _axis_separates(0.0, -e[2], e[1], v0, v1, v2, h, h, h):
+                return False
+        elif fy == 1:
+            if _axis_separates(e[2], 0.0, -e[0], v0, v1, v2, h, h, h):
+                return False
+        elif _axis_separates(-e[1], e[0], 0.0, v0, v1, v2, h, h, h):
+            return False
+    return True
+
+
 @njit(cache=True, nogil=True, parallel=True)
 def _touch_kept(corners, origin, cell, dims, counts, kept):
     """Per triangle, the voxels of its bounding box that it touches, in ascending order: how many into counts[t],
@@ -273,13 +331,14 @@ def _touch_kept(corners, origin, cell, dims, counts, kept):
     for t in prange(corners.shape[0]):
         tri = corners[t]
         x0, x1, y0, y1, z0, z1 = _box_range(tri, origin, cell, dims)
+        fx, fy, fz = _inside_flags(tri, origin, cell, h, x0, x1, y0, y1, z0, z1)
         k = 0
         for x in range(x0, x1 + 1):
             cx = origin[0] + (x + 0.5) * cell
             for y in range(y0, y1 + 1):
                 cy = origin[1] + (y + 0.5) * cell
                 for z in range(z0, z1 + 1):
-                    if _tri_box_overlap(tri, cx, cy, origin[2] + (z + 0.5) * cell, h):
+                    if _touches(tri, cx, cy, origin[2] + (z + 0.5) * cell, h, fx, fy, fz):
                         if k < most:
                             kept[t, k] = (x * dims[1] + y) * dims[2] + z
                         k += 1
@@ -293,13 +352,14 @@ def _touch_listed(corners, origin, cell, dims, listed, at, voxels):
     for i in prange(len(listed)):
         tri = corners[listed[i]]
         x0, x1, y0, y1, z0, z1 = _box_range(tri, origin, cell, dims)
+        fx, fy, fz = _inside_flags(tri, origin, cell, h, x0, x1, y0, y1, z0, z1)
         k = at[i]
         for x in range(x0, x1 + 1):
             cx = origin[0] + (x + 0.5) * cell
             for y in range(y0, y1 + 1):
                 cy = origin[1] + (y + 0.5) * cell
                 for z in range(z0, z1 + 1):
-                    if _tri_box_overlap(tri, cx, cy, origin[2] + (z + 0.5) * cell, h):
+                    if _touches(tri, cx, cy, origin[2] + (z + 0.5) * cell, h, fx, fy, fz):
                         voxels[k] = (x * dims[1] + y) * dims[2] + z
                         k += 1
 

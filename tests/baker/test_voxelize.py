@@ -91,3 +91,43 @@ def test_rejects_bad_shapes():
         voxelize(np.zeros((3, 2)), np.zeros((1, 3), np.int32))
     with pytest.raises(ValueError):
         voxelize(np.zeros((3, 3)), np.zeros((0, 3), np.int32))
+
+
+def _overlaps(tri, h=0.5 * (1.0 + 1e-6)):
+    """Per voxel of the unit grid in the triangle's box: (the 13-axis SAT, the voxelizer's shortened test)."""
+    from baker.voxelize import _cell_range, _inside_flags, _touches, _tri_box_overlap
+
+    origin = np.zeros(3)
+    ranges = [_cell_range(tri[:, k].min(), tri[:, k].max(), 0.0, 1.0, 8) for k in range(3)]
+    flags = _inside_flags(tri, origin, 1.0, h, *ranges[0], *ranges[1], *ranges[2])
+    for x in range(ranges[0][0], ranges[0][1] + 1):
+        for y in range(ranges[1][0], ranges[1][1] + 1):
+            for z in range(ranges[2][0], ranges[2][1] + 1):
+                yield (_tri_box_overlap(tri, x + 0.5, y + 0.5, z + 0.5, h),
+                       _touches(tri, x + 0.5, y + 0.5, z + 0.5, h, *flags))
+
+
+def test_the_shortened_overlap_test_decides_as_the_full_sat():
+    """Small triangles whose boxes span one voxel on one, two or three axes skip the axes that cannot separate;
+    every decision must still be the full SAT's."""
+    rng = np.random.default_rng(4)
+    decided = 0
+    kinds = set()
+    for _ in range(3000):
+        tri = rng.uniform(1, 7, (1, 3)) + rng.normal(0, rng.choice([0.05, 0.2, 0.5]), (3, 3))
+        spans = tuple(int(np.floor(tri[:, k].max()) - np.floor(tri[:, k].min())) + 1 for k in range(3))
+        kinds.add(sum(s == 1 for s in spans))
+        for full, short in _overlaps(tri):
+            assert full == short, tri
+            decided += 1
+    assert kinds == {0, 1, 2, 3} and decided > 5000
+
+
+def test_the_shortened_overlap_test_keeps_boundary_triangles():
+    """On voxel boundaries (faces in a boundary plane, corners on edges) it keeps at least what the SAT keeps."""
+    rng = np.random.default_rng(5)
+    for _ in range(500):
+        tri = rng.integers(2, 14, (3, 3)) / 2.0
+        tri[:, rng.integers(3)] = rng.integers(1, 8) + rng.choice([0.0, 0.25])
+        for full, short in _overlaps(tri):
+            assert short or not full, tri

@@ -10,7 +10,7 @@ import baker.voxelize as V
 
 
 def reference_grid(positions, triangles, resolution=None):
-    """The grid the serial algorithm builds, in plain Python over the same SAT and cell-range functions."""
+    """The grid the serial algorithm builds, in plain Python over the same overlap and cell-range functions."""
     corners = positions[triangles]
     lo = corners.min(axis=(0, 1))
     hi = corners.max(axis=(0, 1))
@@ -19,11 +19,12 @@ def reference_grid(positions, triangles, resolution=None):
     pairs = []
     for t, tri in enumerate(corners):
         ranges = [V._cell_range(tri[:, k].min(), tri[:, k].max(), origin[k], cell, dims[k]) for k in range(3)]
+        flags = V._inside_flags(tri, origin, cell, h, *ranges[0], *ranges[1], *ranges[2])
         for x in range(ranges[0][0], ranges[0][1] + 1):
             for y in range(ranges[1][0], ranges[1][1] + 1):
                 for z in range(ranges[2][0], ranges[2][1] + 1):
                     c = origin + (np.array([x, y, z]) + 0.5) * cell
-                    if V._tri_box_overlap(tri, c[0], c[1], c[2], h):
+                    if V._touches(tri, c[0], c[1], c[2], h, *flags):
                         pairs.append(((x * dims[1] + y) * dims[2] + z, t))
     pairs = np.array(pairs, np.int64).reshape(-1, 2)
     order = np.argsort(pairs[:, 0], kind="stable")  # pairs were made in triangle order
