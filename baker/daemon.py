@@ -32,7 +32,8 @@ def socket_path() -> str:
 
     base = os.environ.get("XDG_RUNTIME_DIR") or os.path.join(os.path.expanduser("~"), ".cache")
     folder = os.path.join(base, "meshbake")
-    key = f"{sys.executable}|{os.path.dirname(os.path.abspath(__file__))}|{__version__}|{SOURCES}|{PROTOCOL}"
+    # sys.prefix, not sys.executable: the console script starts python3, `python -m` often python, one daemon
+    key = f"{sys.prefix}|{os.path.dirname(os.path.abspath(__file__))}|{__version__}|{SOURCES}|{PROTOCOL}"
     return os.path.join(folder, f"bakerd-{hashlib.sha1(key.encode()).hexdigest()[:12]}.sock")
 
 

@@ -78,3 +78,16 @@ print(faults[-1])
     plain, kept = (int(subprocess.run([sys.executable, "-c", code, mode, where], capture_output=True, text=True,
                                       check=True).stdout) for mode in ("plain", how))
     assert kept < 100 and plain > 10 * max(kept, 1), (plain, kept)
+
+
+def test_every_name_of_the_interpreter_finds_the_same_daemon(tmp_path):
+    """The console script starts python3 and `python -m` often python: both must reach one daemon."""
+    folder = os.path.join(sys.prefix, "bin")
+    names = [os.path.join(folder, n) for n in ("python", "python3", f"python3.{sys.version_info.minor}")]
+    names = [n for n in names if os.path.exists(n)]
+    if len(names) < 2:
+        pytest.skip(f"{folder} holds one name of the interpreter")
+    env = dict(os.environ, XDG_RUNTIME_DIR=str(tmp_path))
+    code = "from baker.daemon import socket_path; print(socket_path())"
+    paths = {subprocess.run([n, "-c", code], env=env, capture_output=True, text=True, check=True).stdout for n in names}
+    assert len(paths) == 1, paths
