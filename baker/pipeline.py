@@ -182,12 +182,11 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
             raise Canceled("the bake was canceled")
 
     _check_inputs(low, high, cage)
-    if memory_limit is not None:
-        need = estimate_memory(low, high, settings, streamed=sink is not None)
-        if need > memory_limit:
-            raise LimitError(f"this bake needs about {need / 2**30:.2f} GiB, over the memory limit of "
-                             f"{memory_limit / 2**30:.2f} GiB: lower the size or the maps, or raise the limit",
-                             field="memory_limit")
+    need = estimate_memory(low, high, settings, streamed=sink is not None)  # once: the high mesh's bounds cost
+    if memory_limit is not None and need > memory_limit:
+        raise LimitError(f"this bake needs about {need / 2**30:.2f} GiB, over the memory limit of "
+                         f"{memory_limit / 2**30:.2f} GiB: lower the size or the maps, or raise the limit",
+                         field="memory_limit")
     missing = [m for m in settings.maps if m not in REGISTRY]
     if missing:
         raise SettingsError(f"map {missing[0]!r} is not available in this version", field="maps")
@@ -360,6 +359,7 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
         "maps": report_maps,
         "coverage": {"texels_covered": int(covered.sum()), "texels_missed": int(missed.sum())},
         "threads": _threads(),
+        "memory_estimate_bytes": need,
         "stages": prof.as_list(),
         "total_s": round(prof.measured(), 6),
     }
@@ -637,8 +637,6 @@ def bake_loaded(low: Mesh, high: Mesh, outdir: str | Path, settings: BakeSetting
     try:
         result = bake(low, high, settings, cage=cage, progress=progress, cancel=cancel,
                       memory_limit=memory_limit, sink=streams)
-        result.report["memory_estimate_bytes"] = estimate_memory(low, high, settings,
-                                                                 streamed=streams is not None)
         result.report["stages"].insert(0, {"stage": "LoadMeshes", "count": loads, "self_s": round(load_s, 6),
                                            "total_s": round(load_s, 6), "depth": 0})
         outputs = write_outputs(result, outdir, settings, streams=streams)
