@@ -84,12 +84,20 @@ def smooth_normals(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     return smooth_normals_cancelled(positions, triangles)[0]
 
 
-def smooth_normals_cancelled(positions: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """smooth_normals, and a (T, 3) mask of the corners whose normals cancel to zero (left zero there)."""
+def smooth_normals_cancelled(positions: np.ndarray, triangles: np.ndarray,
+                             face_normals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """smooth_normals, and a (T, 3) mask of the corners whose normals cancel to zero (left zero there).
+
+    face_normals: the faces' unnormalised cross(e01, e02), (T, 3), where the caller has them already."""
     positions = np.ascontiguousarray(positions, np.float64)
     triangles = np.ascontiguousarray(triangles, np.int64)
     if len(triangles) and not (0 <= triangles.min() and triangles.max() < len(positions)):
         raise ValueError("triangle indices out of range")
-    from ._mesh_kernels import smooth_normals_kernel
+    from ._mesh_kernels import face_normals_kernel, smooth_normals_kernel
 
-    return smooth_normals_kernel(positions, triangles)
+    if face_normals is None:
+        face_normals = face_normals_kernel(positions, triangles)
+    face_normals = np.ascontiguousarray(face_normals, np.float64)
+    if face_normals.shape != (len(triangles), 3):
+        raise ValueError("face_normals must be (T, 3)")
+    return smooth_normals_kernel(positions, triangles, face_normals)

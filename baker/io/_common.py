@@ -261,7 +261,7 @@ def finish(
 
 def _smooth(positions: np.ndarray, triangles: np.ndarray, face_n: np.ndarray) -> np.ndarray:
     """baker.mesh.smooth_normals (float32), with the face normal where the smooth one cancels to zero."""
-    sm, zero = smooth_normals_cancelled(positions, triangles)  # the kernel's mask: no (T, 3, 3) pass here
+    sm, zero = smooth_normals_cancelled(positions, triangles, face_n)  # the kernel's mask: no (T, 3, 3) pass
     if zero.any():
         t = np.flatnonzero(zero.any(axis=1))
         fn = face_n[t] / np.sqrt(rowdot(face_n[t], face_n[t]))[:, None]

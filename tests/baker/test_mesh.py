@@ -32,6 +32,13 @@ def test_out_of_range_indices_are_refused():
         smooth_normals(np.zeros((3, 3)), np.array([[0, 1, 3]]))
 
 
+def test_given_face_normals_must_have_one_row_per_face():
+    from baker.mesh import smooth_normals_cancelled
+
+    with pytest.raises(ValueError, match="face_normals"):
+        smooth_normals_cancelled(np.eye(3), np.array([[0, 1, 2]]), np.zeros((2, 3)))
+
+
 def test_bounds_cover_only_the_vertices_that_triangles_use():
     rng = np.random.default_rng(5)
     positions = rng.normal(size=(50, 3))
