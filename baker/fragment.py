@@ -105,20 +105,32 @@ def _clip(src, n, dst, axis, value, keep_above):
 
 @njit(cache=True, inline="always")
 def _area_centroid(p, n):
-    """Signed area and centroid of polygon p[:n] (shoelace)."""
+    """Signed area and centroid of polygon p[:n] (shoelace, about its first vertex).
+
+    Measured from the first vertex, so that coordinates in the thousands of texels cancel nothing; a sliver
+    whose area is lost in rounding takes the mean of its vertices, which stays inside it (its area-weighted
+    centroid came out cells away, and its sample with it)."""
+    x0 = p[0, 0]
+    y0 = p[0, 1]
     a = 0.0
     cx = 0.0
     cy = 0.0
+    mx = 0.0
+    my = 0.0
     for i in range(n):
         j = (i + 1) % n
-        c = p[i, 0] * p[j, 1] - p[j, 0] * p[i, 1]
+        xi, yi = p[i, 0] - x0, p[i, 1] - y0
+        xj, yj = p[j, 0] - x0, p[j, 1] - y0
+        c = xi * yj - xj * yi
         a += c
-        cx += (p[i, 0] + p[j, 0]) * c
-        cy += (p[i, 1] + p[j, 1]) * c
+        cx += (xi + xj) * c
+        cy += (yi + yj) * c
+        mx += xi
+        my += yi
     a *= 0.5
-    if a != 0.0:
-        return a, cx / (6.0 * a), cy / (6.0 * a)
-    return 0.0, p[0, 0], p[0, 1]
+    if abs(a) > 1e-9:
+        return a, x0 + cx / (6.0 * a), y0 + cy / (6.0 * a)
+    return a, x0 + mx / n, y0 + my / n
 
 
 @njit(cache=True, inline="always")
