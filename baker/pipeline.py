@@ -194,21 +194,47 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
     front, back = _ray_distances(low, settings)
     width, height = settings.size
     sub = int(round(math.sqrt(settings.samples)))
-    report_progress("voxelize", 0.0)
-    with prof.stage("VoxelizeMesh", high.triangle_count):
-        if grid is None:
-            grid = voxelize(high.positions, high.triangles, settings.grid)
-        plan = group_grids = None
-        if settings.match == "name":  # bake groups: one grid per group as well (baker.groups)
-            from .groups import build_grids, plan_groups
-
-            plan = plan_groups(low, high, settings)
-            group_grids = build_grids(plan, high, settings.grid)
-    check_cancel()
-    tangents, signs = _frame(low, settings, prof)
     low_corners = np.ascontiguousarray(low.corner_positions(), np.float64)
     low_normals = np.ascontiguousarray(low.corner_normals, np.float32)
     high_normals = np.ascontiguousarray(high.corner_normals, np.float32)
+    # The outside-in cast without a cage runs by footprint (baker.footprint): the same hits, a third of the
+    # walk's time on the 1.3M-triangle sphere, and no voxel grid unless a map's secondary rays, the nearest-hit
+    # fallback or a low triangle the footprint cannot take need one.
+    by_footprint = (settings.rays == "outside-in" and cage is None and settings.cage_offset is None
+                    and settings.fallback != "nearest" and settings.match != "name")
+    pairs = records = None
+    if by_footprint:
+        from .footprint import pair_triangles
+        from .raycast import build_records
+
+        report_progress("pair", 0.0)
+        with prof.stage("PairTriangles", high.triangle_count):
+            if grid is not None:
+                records = grid.records
+            else:
+                records = build_records(high.corner_positions())
+            pairs = pair_triangles(low_corners, low_normals, high.positions, high.triangles, front, back)
+    needs_grid = not by_footprint or bool(aux) or not pairs.suitable.all()
+    plan = group_grids = None
+    if needs_grid:
+        report_progress("voxelize", 0.0)
+        with prof.stage("VoxelizeMesh", high.triangle_count):
+            if grid is None:
+                grid = voxelize(high.positions, high.triangles, settings.grid)
+            if settings.match == "name":  # bake groups: one grid per group as well (baker.groups)
+                from .groups import build_grids, plan_groups
+
+                plan = plan_groups(low, high, settings)
+                group_grids = build_grids(plan, high, settings.grid)
+    check_cancel()
+
+    def walk_grid():  # for samples the footprint leaves to the walk: built on first need if not above
+        nonlocal grid
+        if grid is None:
+            grid = voxelize(high.positions, high.triangles, settings.grid)
+        return grid
+
+    tangents, signs = _frame(low, settings, prof)
     cage_corners = None
     if cage is not None:
         cage_corners = np.ascontiguousarray(cage.corner_positions(), np.float64)
@@ -269,20 +295,30 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
             if len(value_store) < len(frags):
                 value_store = np.empty((int(len(frags) * 1.1) + 1, channels), np.float32)
             values = value_store[:len(frags)]
+            footprint_hits = None
+            if pairs is not None:
+                check_cancel()
+                with prof.stage("RayCastFootprint", len(frags)):
+                    footprint_hits = _cast_by_footprint(pairs, records, high, walk_grid, frags, low, low_corners,
+                                                        low_normals, width, height, sub, (fresh, b), front, back,
+                                                        settings)
             for start in range(0, len(frags), CHUNK):
                 check_cancel()
                 part = _slice(frags, start, start + CHUNK)
-                with prof.stage("RayCastVoxelGrid", len(part)):
-                    if plan is None:
-                        hit_tri, hit_bary, hit_dist, hit_kind = cast_samples(
-                            grid, settings.rays, part, low_corners, low_normals, cage_corners, front, back,
-                            settings.ignore_backfaces, high_corners)
-                    else:
-                        from .groups import cast_grouped
+                if footprint_hits is not None:
+                    hit_tri, hit_bary, hit_dist, hit_kind = (a[start:start + CHUNK] for a in footprint_hits)
+                else:
+                    with prof.stage("RayCastVoxelGrid", len(part)):
+                        if plan is None:
+                            hit_tri, hit_bary, hit_dist, hit_kind = cast_samples(
+                                grid, settings.rays, part, low_corners, low_normals, cage_corners, front, back,
+                                settings.ignore_backfaces, high_corners)
+                        else:
+                            from .groups import cast_grouped
 
-                        hit_tri, hit_bary, hit_dist, hit_kind = cast_grouped(
-                            plan, group_grids, settings.rays, part, low_corners, low_normals, cage_corners, front,
-                            back, settings.ignore_backfaces, high_corners)
+                            hit_tri, hit_bary, hit_dist, hit_kind = cast_grouped(
+                                plan, group_grids, settings.rays, part, low_corners, low_normals, cage_corners,
+                                front, back, settings.ignore_backfaces, high_corners)
                 tally.add(part.texel, fresh * width, b * width, hit_kind, hit_dist)
                 with prof.stage("ShadeNormals", len(part)):
                     shade_normals(hit_tri, hit_bary, part, high_normals, low_normals, tangents, signs,
@@ -352,7 +388,8 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
                      "bitangent": settings.bitangent, "triangulation": "fan (0,1,2), (0,2,3), ...",
                      "green": "up" if settings.green_up else "down"},
         "meshes": {name: _mesh_info(m) for name, m in (("low", low), ("high", high), ("cage", cage)) if m},
-        "grid": grid.stats(),
+        "grid": grid.stats() if grid is not None else None,
+        "cast": _cast_report(pairs),
         "fragments": fragments_total,
         "bands": len(bands),
         "rays": tally.report(),
@@ -368,6 +405,32 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
     if settings.space == "tangent":
         return BakeResult(images, report, low, tangents, signs)
     return BakeResult(images, report)
+
+
+def _cast_by_footprint(pairs, records, high: Mesh, walk_grid, frags, low: Mesh, low_corners, low_normals,
+                       width: int, height: int, sub: int, rows: tuple[int, int], front: float, back: float,
+                       settings: BakeSettings):
+    """One band's hits by footprint; the samples of the low triangles it leaves (kind NOT_CAST) by the walk, on
+    the grid that walk_grid() returns."""
+    from .footprint import NOT_CAST, cast_footprint
+    from .raycast import cast_samples
+
+    hits = cast_footprint(pairs, records, high.positions, high.triangles, frags, low_corners, low_normals,
+                          low.corner_uvs, width, height, sub, rows, front, back, settings.ignore_backfaces)
+    left = np.flatnonzero(hits[3] == NOT_CAST)
+    if len(left):
+        part = type(frags)(frags.texel[left], frags.area[left], frags.triangle[left], frags.bary[left])
+        walked = cast_samples(walk_grid(), settings.rays, part, low_corners, low_normals, None, front, back,
+                              settings.ignore_backfaces)
+        for whole, some in zip(hits, walked):
+            whole[left] = some
+    return hits
+
+
+def _cast_report(pairs) -> dict:
+    if pairs is None:
+        return {"method": "walk"}
+    return {"method": "footprint", "pairs": len(pairs), "low_triangles_walked": int((~pairs.suitable).sum())}
 
 
 class RayTally:

@@ -109,7 +109,7 @@ def bench_case(name, low, high, size, extra, distance, runs, blender, daemon_env
                "warm_median_s": round(statistics.median(warm), 4) if warm else None,
                "warm_runs_s": [round(w, 4) for w in warm],
                "peak_rss_mib": rss, "rays": report["rays"]["cast"],
-               "rays_per_s": round(report["rays"]["cast"] / max(_stage(report, "RayCastVoxelGrid"), 1e-9)),
+               "rays_per_s": round(report["rays"]["cast"] / max(_cast_s(report), 1e-9)),
                "stages": {s["stage"]: s["self_s"] for s in report["stages"]}}
         if blender:
             space = "OBJECT" if "object" in extra else "TANGENT"
@@ -152,6 +152,11 @@ def _peak_from(out: str) -> int:
 
 def _stage(report, name):
     return sum(s["self_s"] for s in report["stages"] if s["stage"] == name)
+
+
+def _cast_s(report):
+    """The cast's seconds, by either backend (without building the grid or the pairs)."""
+    return _stage(report, "RayCastVoxelGrid") + _stage(report, "RayCastFootprint")
 
 
 COLD_START = r"""
@@ -225,6 +230,21 @@ def acceptance(by_case: dict) -> list[str]:
     return lines
 
 
+def cpu_model() -> str:
+    """The CPU's model name: this machine kind has run on Intel Xeons and AMD EPYCs, and their figures differ
+    more than most changes do, so each result file says which one measured it."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    import platform
+
+    return platform.processor() or platform.machine() or "unknown"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks")
     ap.add_argument("--quick", action="store_true", help="skip the 1.3M-triangle sphere")
@@ -241,6 +261,8 @@ def main(argv=None) -> int:
 
     for package in ("baker", "api", "service"):
         compileall.compile_dir(str(ROOT / package), quiet=1, rx=re.compile("node_modules"))
+    cpu = cpu_model()
+    print(f"cpu: {cpu}, {os.cpu_count()} threads", flush=True)
     rows = []
     daemon_env = None
     if not args.no_daemon:
@@ -277,10 +299,14 @@ def main(argv=None) -> int:
     RESULTS.mkdir(exist_ok=True)
     previous = sorted(RESULTS.glob("bench-*.json"))
     path = RESULTS / time.strftime("bench-%Y%m%d-%H%M%S.json")
-    path.write_text(json.dumps({"machine": os.uname().nodename, "cpus": os.cpu_count(), "cold_start": cold,
-                                "rows": rows}, indent=2))
+    path.write_text(json.dumps({"machine": os.uname().nodename, "cpu": cpu, "cpus": os.cpu_count(),
+                                "cold_start": cold, "rows": rows}, indent=2))
     if previous:
-        old = {r["case"]: r for r in json.loads(previous[-1].read_text())["rows"]}
+        last = json.loads(previous[-1].read_text())
+        old = {r["case"]: r for r in last["rows"]}
+        if last.get("cpu") != cpu:
+            print(f"the last results ({previous[-1].name}) came from another CPU "
+                  f"({last.get('cpu', 'not recorded')}): compare ratios against Blender, not times")
         for r in rows:
             if r["case"] in old:
                 print(f"{r['case']:<20} {old[r['case']]['median_s']:.3f} s → {r['median_s']:.3f} s "

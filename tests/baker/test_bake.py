@@ -84,14 +84,21 @@ def test_spot_object_space_matches_blender(spot, reference, coverage, rays):
     assert np.percentile(error, 95) < 2.0, np.percentile(error, 95)
 
 
-def test_report_counts_every_ray(spot):
+@pytest.mark.parametrize("rays", ["outside-in", "nearest"])
+def test_report_counts_every_ray(spot, rays):
     low, high = spot
-    report = bake(low, high, BakeSettings(size=128, space="object", front=0.06, back=0.06)).report
+    report = bake(low, high, BakeSettings(size=128, space="object", front=0.06, back=0.06, rays=rays)).report
     assert report["rays"]["cast"] == report["rays"]["hits"] + report["rays"]["misses"]
     assert report["rays"]["cast"] > 128 * 128 * 0.5
-    assert report["grid"]["records"] >= high.triangle_count
-    names = [s["stage"] for s in report["stages"]]
-    assert {"VoxelizeMesh", "FragmentTriangle", "RayCastVoxelGrid", "FilterUncastPixels"} <= set(names)
+    names = set(s["stage"] for s in report["stages"])
+    assert {"FragmentTriangle", "FilterUncastPixels"} <= names
+    if rays == "outside-in":  # by footprint (baker.footprint): no voxel grid is built
+        assert report["grid"] is None and report["cast"]["method"] == "footprint"
+        assert report["cast"]["pairs"] >= high.triangle_count and report["cast"]["low_triangles_walked"] == 0
+        assert {"PairTriangles", "RayCastFootprint"} <= names and "VoxelizeMesh" not in names
+    else:
+        assert report["grid"]["records"] >= high.triangle_count and report["cast"] == {"method": "walk"}
+        assert {"VoxelizeMesh", "RayCastVoxelGrid"} <= names
 
 
 def test_result_is_the_same_on_one_thread_and_on_all(spot):

@@ -205,8 +205,12 @@ def test_submit_spot_watch_it_succeed_and_judge_it_on_the_model(dash_server, pag
         assert stage in profile
     grid = page.locator("[aria-labelledby=grid-title]").inner_text()
     g = bake["report"]["grid"]
-    assert " × ".join(str(d) for d in g["dims"]) in grid and f"{g['records']:,}" in grid
-    assert f"{g['max_tris_per_voxel']}" in grid
+    if g is None:  # cast by footprint: the panel gives the pairs instead
+        assert bake["report"]["cast"]["method"] == "footprint"
+        assert "by footprint" in grid and f"{bake['report']['cast']['pairs']:,}" in grid
+    else:
+        assert " × ".join(str(d) for d in g["dims"]) in grid and f"{g['records']:,}" in grid
+        assert f"{g['max_tris_per_voxel']}" in grid
     shown = json.loads(page.locator("#settings-json").inner_text())
     assert shown == bake["settings"]
     downloads = page.eval_on_selector_all(".job-page a[download]", "as => as.map((a) => a.getAttribute('download'))")

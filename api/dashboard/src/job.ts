@@ -1,4 +1,4 @@
-// One bake: status and progress, every map as a preview, the 3D view, the profile and grid statistics, the
+// One bake: status and progress, every map as a preview, the 3D view, the profile, grid or cast statistics, the
 // downloads, and the settings as JSON for a build-farm call.
 import { zipSync, type Zippable } from "fflate";
 import {
@@ -261,6 +261,19 @@ export class JobPage {
   }
 
   private grid(report: Record<string, any>): HTMLElement {
+    const cast = report.cast ?? {};
+    if (!report.grid && cast.method === "footprint") {
+      // Cast by footprint: no voxel grid was built (baker/footprint.py).
+      const rows: [string, string, string][] = [
+        ["Cast", "by footprint", "each high triangle tested against the samples whose rays can reach it"],
+        ["Pairs", count(cast.pairs), "(low, high) triangle pairs"],
+        ["Low triangles walked", count(cast.low_triangles_walked), "cast through a voxel grid instead"],
+      ];
+      return h("section", { class: "panel", "aria-labelledby": "grid-title" }, h("h2", { id: "grid-title" }, "Cast"),
+        h("table", { class: "data" }, h("tbody", null, rows.map(([k, v, note]) => h("tr", null,
+          h("th", { scope: "row" }, k, note ? h("span", { class: "note muted small" }, note) : null),
+          h("td", { class: "num" }, v))))));
+    }
     const g = report.grid ?? {};
     const cells = Array.isArray(g.dims) ? g.dims.reduce((a: number, b: number) => a * b, 1) : null;
     const rows: [string, string, string][] = [

@@ -1,0 +1,712 @@
+"""Stage 4, second backend: the outside-in cast by footprint, a z-buffer over each low triangle's samples.
+
+The walk (`raycast`) tests every triangle of every voxel that a ray crosses: 19 per ray on the 1.3M-triangle
+sphere, one of them hit. Here each high triangle H is tested only against the samples whose rays can reach it:
+H's corners are projected along the ray field of a low triangle L onto L's sample grid, and the samples in the
+bounding box of those projections, grown by a proven margin, get the walk's own exact test. On that sphere this
+is 4 tests per sample, and no voxel grid is built at all.
+
+Same rays, same test, same rule: each sample's ray is set up by the walk's operations, tested with the walk's
+arithmetic over the union of its voxel spans, [−tol, front + back + tol], and the smallest t wins, the lowest
+triangle index on a tie. Only hits within a hair of a voxel boundary, where the walk's spans overlap, can
+differ in the last bits.
+
+Pairs (L, H): a coarse grid over the low triangles' prisms (the points within `reach` = max(front, back) of L
+along its normals); H is paired with each L whose prism it may meet, by two conservative tests: H's corner
+heights over L's plane against ±reach, and each edge line of L in the plane, moved out by reach · tan θ (θ: the
+largest angle between a corner normal and L's normal, which bounds every interpolated normal's too).
+
+The margin. L's rays are the lines x = P(b) + s·N(b), P and N affine in the barycentrics b (N is not normalised:
+the lines are the same). Let b_j be the projections of H's corners, b̄ = Σλ_j b_j for the hit point's weights λ
+in H. Subtracting the two expressions of the hit point and splitting along L's plane (G: the plane to b, g = ‖G‖)
+and its normal n gives, with Δ = b − b̄, ρ the diameter of the triangle (b_j), f = ‖∂N/∂b‖, S the largest |s|
+involved, τ = max ‖G·N(b_j)‖ and c = min n·N(b_j):
+
+    |Δ| ≤ κρ / (1 − κ),   κ = f·S·(τ/c + g)   (when κ < 1)
+
+so every sample whose ray hits H lies within that distance of the triangle (b_j). For the sphere's triangles it
+is about a quarter of a sample. Where κ ≥ ½, or a projection fails, the pair is tested against all of L's samples.
+
+A low triangle whose corner normals do not all lie within 87° of its own normal, or without area in 3D, is not
+cast here (`kind` −1): the pipeline casts its samples with the walk.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import get_num_threads, njit, prange
+
+from .fragment import _band, _col_range, _row_range, texel_coordinates
+from .raycast import (_BARY_EPS, R_E1X, R_E1Y, R_E1Z, R_E2X, R_E2Y, R_E2Z, R_NX, R_NY, R_NZ, R_V0X, R_V0Y, R_V0Z,
+                      _interpolate)
+
+_MIN_COS = 0.05  # corner normals within acos(0.05) ≈ 87° of the face normal; others go to the walk
+_KAPPA_MAX = 0.5
+_B_TOL = 1e-6  # samples may lie this far (in barycentrics) outside their low triangle; farther ones are walked
+_ITERATIONS = 2  # fixed-point steps per projection; each shrinks the error by κ (about 0.06 on the sphere)
+NOT_CAST = -1  # kind of a sample left to the walk
+CELLS_PER_LOW = 32.0  # coarse cells per low triangle (8 and 128 measured slower)
+
+# per low triangle, in `frames`: plane normal n, rows G1 and G2 (plane to b), the least n·N_i, tan θ, ‖Uᵀ·D‖
+# and ‖nᵀ·D‖ (D: the normal's change per unit length in the plane), and B (plane coordinates to b)
+F_N, F_G1, F_G2 = 0, 3, 6
+F_CMIN, F_TAN, F_GF, F_NF = 9, 10, 11, 12
+F_B11, F_B12, F_B22 = 13, 14, 15
+F_GN0, F_GN1, F_GN2 = 16, 17, 18  # |∇b_i|: how fast each barycentric changes with distance in the plane
+F_COUNT = 19
+
+
+@dataclass
+class Pairs:
+    """Which high triangles each low triangle's samples are tested against."""
+    frames: np.ndarray  # (L, F_COUNT) float64
+    suitable: np.ndarray  # (L,) bool: cast here; the others go to the walk
+    starts: np.ndarray  # (L + 1,) int64: L's high triangles are tri[starts[L]:starts[L + 1]], ascending
+    tri: np.ndarray  # (P,) int32
+    reach: float
+
+    def __len__(self) -> int:
+        return len(self.tri)
+
+
+def _high(positions, triangles):
+    positions = np.ascontiguousarray(positions, np.float64)
+    triangles = np.ascontiguousarray(triangles, np.int64)
+    if positions.ndim != 2 or positions.shape[1] != 3 or triangles.ndim != 2 or triangles.shape[1] != 3:
+        raise ValueError("high positions must be (V, 3) and triangles (T, 3)")
+    if len(triangles) and not (triangles.min() >= 0 and triangles.max() < len(positions)):
+        raise ValueError("high triangle index out of range")
+    return positions, triangles
+
+
+def pair_triangles(low_corners: np.ndarray, low_normals: np.ndarray, positions: np.ndarray,
+                   triangles: np.ndarray, front: float, back: float) -> Pairs:
+    """The (low, high) triangle pairs of a bake and each low triangle's frame.
+
+    low_corners (L, 3, 3) float64 and low_normals (L, 3, 3) float32, as the cast reads them; the high mesh as
+    positions (V, 3) and triangles (T, 3)."""
+    low_corners = np.ascontiguousarray(low_corners, np.float64)
+    low_normals = np.ascontiguousarray(low_normals, np.float32)
+    positions, triangles = _high(positions, triangles)
+    for name, a in (("low_corners", low_corners), ("low_normals", low_normals)):
+        if a.ndim != 3 or a.shape[1:] != (3, 3):
+            raise ValueError(f"{name} must be (T, 3, 3)")
+    if low_normals.shape != low_corners.shape:
+        raise ValueError("low_normals must match low_corners")
+    if not (front >= 0 and back >= 0):
+        raise ValueError("front and back must be non-negative")
+    reach = float(max(front, back))
+    n_low = len(low_corners)
+    frames = np.zeros((n_low, F_COUNT))
+    suitable = np.zeros(n_low, np.bool_)
+    boxes = np.zeros((n_low, 2, 3))
+    _frames(low_corners, low_normals, reach, frames, suitable, boxes)
+    if not suitable.any() or len(triangles) == 0:
+        return Pairs(frames, suitable, np.zeros(n_low + 1, np.int64), np.zeros(0, np.int32), reach)
+    lo = boxes[suitable, 0].min(axis=0)
+    hi = boxes[suitable, 1].max(axis=0)
+    # about CELLS_PER_LOW cells per low triangle: each high triangle then meets a handful of prisms
+    extent = np.maximum(hi - lo, 1e-12 * max(1.0, float(np.abs(hi).max(initial=0.0))))
+    cell = float((np.prod(extent) / (CELLS_PER_LOW * suitable.sum())) ** (1.0 / 3.0))
+    cell = max(cell, float(extent.max()) / 256.0)
+    dims = np.minimum(np.ceil(extent / cell).astype(np.int64), 256).clip(1)
+    cell_lo = np.zeros((n_low, 3), np.int64)
+    cell_hi = np.zeros((n_low, 3), np.int64)
+    cell_starts, cell_low = _low_cells(boxes, suitable, lo, cell, dims, cell_lo, cell_hi)
+    chunks = max(1, min(len(triangles) // 4096, 8 * get_num_threads()))
+    counts = np.zeros((chunks, n_low), np.int64)
+    _pair_pass(positions, triangles, low_corners, frames, suitable, cell_lo, lo, cell, dims, cell_starts,
+               cell_low, reach, counts, np.zeros(0, np.int32), False)
+    per_low = counts.sum(axis=0)
+    starts = np.zeros(n_low + 1, np.int64)
+    np.cumsum(per_low, out=starts[1:])
+    # chunk c of low triangle L writes from starts[L] + the counts of L in the chunks before c
+    offsets = (starts[:-1][None, :] + np.cumsum(counts, axis=0) - counts).astype(np.int64)
+    tri = np.empty(int(starts[-1]), np.int32)
+    _pair_pass(positions, triangles, low_corners, frames, suitable, cell_lo, lo, cell, dims, cell_starts,
+               cell_low, reach, offsets, tri, True)
+    return Pairs(frames, suitable, starts, tri, reach)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _norm2(a, b, d):
+    """Operator 2-norm of a matrix whose Gram matrix is [[a, b], [b, d]], rounded up a little."""
+    half = 0.5 * (a + d)
+    return math.sqrt(half + math.sqrt(max(0.25 * (a - d) ** 2 + b * b, 0.0))) * (1.0 + 1e-9)
+
+
+@njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+def _frames(low_corners, low_normals, reach, frames, suitable, boxes):
+    for t in prange(low_corners.shape[0]):
+        v = low_corners[t]
+        ax, ay, az = v[1, 0] - v[0, 0], v[1, 1] - v[0, 1], v[1, 2] - v[0, 2]
+        bx, by, bz = v[2, 0] - v[0, 0], v[2, 1] - v[0, 1], v[2, 2] - v[0, 2]
+        cx = ay * bz - az * by
+        cy = az * bx - ax * bz
+        cz = ax * by - ay * bx
+        area2 = cx * cx + cy * cy + cz * cz
+        ok = area2 > 0.0 and area2 < math.inf
+        if not ok:
+            continue
+        inv = 1.0 / area2
+        ln = math.sqrt(area2)
+        nx, ny, nz = cx / ln, cy / ln, cz / ln
+        frames[t, F_N], frames[t, F_N + 1], frames[t, F_N + 2] = nx, ny, nz
+        # Baldwin–Weber rows: b1 = G1·(q − P0), b2 = G2·(q − P0) for q in the plane, 0 along n
+        frames[t, F_G1] = (by * cz - bz * cy) * inv
+        frames[t, F_G1 + 1] = (bz * cx - bx * cz) * inv
+        frames[t, F_G1 + 2] = (bx * cy - by * cx) * inv
+        frames[t, F_G2] = (cy * az - cz * ay) * inv
+        frames[t, F_G2 + 1] = (cz * ax - cx * az) * inv
+        frames[t, F_G2 + 2] = (cx * ay - cy * ax) * inv
+        nrm = low_normals[t]
+        c_min = math.inf
+        tan_max = 0.0
+        for i in range(3):
+            mx, my, mz = np.float64(nrm[i, 0]), np.float64(nrm[i, 1]), np.float64(nrm[i, 2])
+            length = math.sqrt(mx * mx + my * my + mz * mz)
+            c = mx * nx + my * ny + mz * nz
+            if not (length > 0.0 and c >= _MIN_COS * length):
+                ok = False
+                break
+            c_min = min(c_min, c)
+            tx, ty, tz = mx - c * nx, my - c * ny, mz - c * nz
+            tan_max = max(tan_max, math.sqrt(tx * tx + ty * ty + tz * tz) / c)
+        if not ok:
+            continue
+        f1x = np.float64(nrm[1, 0]) - np.float64(nrm[0, 0])
+        f1y = np.float64(nrm[1, 1]) - np.float64(nrm[0, 1])
+        f1z = np.float64(nrm[1, 2]) - np.float64(nrm[0, 2])
+        f2x = np.float64(nrm[2, 0]) - np.float64(nrm[0, 0])
+        f2y = np.float64(nrm[2, 1]) - np.float64(nrm[0, 1])
+        f2z = np.float64(nrm[2, 2]) - np.float64(nrm[0, 2])
+        g = frames[t]
+        frames[t, F_CMIN] = c_min
+        frames[t, F_TAN] = tan_max
+        # The normal's change per unit length in the plane, D = F·B (B: plane coordinates y to b, over an
+        # orthonormal basis u, v of the plane), split into its in-plane part Uᵀ·D (2 × 2, curvature-like) and
+        # its part along n. Norms taken over b instead run ten times too large on sliver triangles.
+        la = math.sqrt(ax * ax + ay * ay + az * az)
+        ux, uy, uz = ax / la, ay / la, az / la
+        vx, vy, vz = ny * uz - nz * uy, nz * ux - nx * uz, nx * uy - ny * ux
+        e2u = ux * bx + uy * by + uz * bz
+        e2v = vx * bx + vy * by + vz * bz
+        # B = inverse of [[la, e2u], [0, e2v]]
+        b11, b12, b22 = 1.0 / la, -e2u / (la * e2v), 1.0 / e2v
+        d1x, d1y, d1z = f1x * b11, f1y * b11, f1z * b11
+        d2x, d2y, d2z = f1x * b12 + f2x * b22, f1y * b12 + f2y * b22, f1z * b12 + f2z * b22
+        a11 = ux * d1x + uy * d1y + uz * d1z
+        a12 = ux * d2x + uy * d2y + uz * d2z
+        a21 = vx * d1x + vy * d1y + vz * d1z
+        a22 = vx * d2x + vy * d2y + vz * d2z
+        frames[t, F_GF] = _norm2(a11 * a11 + a21 * a21, a11 * a12 + a21 * a22, a12 * a12 + a22 * a22)
+        n1 = nx * d1x + ny * d1y + nz * d1z
+        n2 = nx * d2x + ny * d2y + nz * d2z
+        frames[t, F_NF] = math.sqrt(n1 * n1 + n2 * n2) * (1.0 + 1e-9)
+        frames[t, F_B11], frames[t, F_B12], frames[t, F_B22] = b11, b12, b22
+        frames[t, F_GN1] = math.sqrt(g[F_G1] ** 2 + g[F_G1 + 1] ** 2 + g[F_G1 + 2] ** 2) * (1.0 + 1e-9)
+        frames[t, F_GN2] = math.sqrt(g[F_G2] ** 2 + g[F_G2 + 1] ** 2 + g[F_G2 + 2] ** 2) * (1.0 + 1e-9)
+        frames[t, F_GN0] = math.sqrt((g[F_G1] + g[F_G2]) ** 2 + (g[F_G1 + 1] + g[F_G2 + 1]) ** 2
+                                     + (g[F_G1 + 2] + g[F_G2 + 2]) ** 2) * (1.0 + 1e-9)
+        # the prism: P(b) + s·N(b) with |s|·|N(b)| ≤ reach, |N(b)| ≥ c_min: within the corners ± reach/c_min·N_i
+        span = reach / c_min * 1.0001 + 1e-12
+        for k in range(3):
+            lo = math.inf
+            hi = -math.inf
+            for i in range(3):
+                m = np.float64(nrm[i, k])
+                lo = min(lo, v[i, k] - span * abs(m))
+                hi = max(hi, v[i, k] + span * abs(m))
+            grow = 1e-5 * (hi - lo) + 1e-300  # samples up to _B_TOL outside the triangle
+            boxes[t, 0, k] = lo - grow
+            boxes[t, 1, k] = hi + grow
+        for k in range(F_COUNT):
+            ok = ok and abs(frames[t, k]) < math.inf
+        for k in range(3):
+            ok = ok and abs(boxes[t, 0, k]) < math.inf and abs(boxes[t, 1, k]) < math.inf
+        suitable[t] = ok
+
+
+@njit(cache=True, nogil=True)
+def _cell_range(lo_pt, hi_pt, lo, cell, dims, out_lo, out_hi):
+    inside = True
+    for k in range(3):
+        a = int(math.floor((lo_pt[k] - lo[k]) / cell))
+        b = int(math.floor((hi_pt[k] - lo[k]) / cell))
+        if b < 0 or a >= dims[k]:
+            inside = False
+        out_lo[k] = min(max(a, 0), dims[k] - 1)
+        out_hi[k] = min(max(b, 0), dims[k] - 1)
+    return inside
+
+
+@njit(cache=True, nogil=True)
+def _low_cells(boxes, suitable, lo, cell, dims, cell_lo, cell_hi):
+    """CSR of the low triangles whose prism box meets each coarse cell."""
+    n_cells = dims[0] * dims[1] * dims[2]
+    counts = np.zeros(n_cells + 1, np.int64)
+    for t in range(boxes.shape[0]):
+        if not suitable[t]:
+            continue
+        _cell_range(boxes[t, 0], boxes[t, 1], lo, cell, dims, cell_lo[t], cell_hi[t])
+        for x in range(cell_lo[t, 0], cell_hi[t, 0] + 1):
+            for y in range(cell_lo[t, 1], cell_hi[t, 1] + 1):
+                for z in range(cell_lo[t, 2], cell_hi[t, 2] + 1):
+                    counts[(x * dims[1] + y) * dims[2] + z + 1] += 1
+    starts = np.cumsum(counts)
+    fill = starts[:-1].copy()
+    items = np.empty(starts[-1], np.int32)
+    for t in range(boxes.shape[0]):
+        if not suitable[t]:
+            continue
+        for x in range(cell_lo[t, 0], cell_hi[t, 0] + 1):
+            for y in range(cell_lo[t, 1], cell_hi[t, 1] + 1):
+                for z in range(cell_lo[t, 2], cell_hi[t, 2] + 1):
+                    c = (x * dims[1] + y) * dims[2] + z
+                    items[fill[c]] = t
+                    fill[c] += 1
+    return starts, items
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _may_meet(hc, low_corners, frames, t, reach):
+    """Whether high triangle hc (3, 3) may meet low triangle t's prism (conservative)."""
+    p0 = low_corners[t, 0]
+    nx, ny, nz = frames[t, F_N], frames[t, F_N + 1], frames[t, F_N + 2]
+    h_lo = math.inf
+    h_hi = -math.inf
+    for j in range(3):
+        h = (hc[j, 0] - p0[0]) * nx + (hc[j, 1] - p0[1]) * ny + (hc[j, 2] - p0[2]) * nz
+        h_lo = min(h_lo, h)
+        h_hi = max(h_hi, h)
+    tol = 1e-9 * reach + 1e-300
+    if not (h_lo <= reach + tol and h_hi >= -reach - tol):
+        return False
+    # |height| of the part of H inside the slab, times tan θ: how far its plane projection may lie off L
+    shift = min(reach, max(abs(h_lo), abs(h_hi))) * frames[t, F_TAN] * 1.0001 + tol
+    g0, g1, g2 = frames[t, F_GN0], frames[t, F_GN1], frames[t, F_GN2]
+    out0 = True
+    out1 = True
+    out2 = True
+    for j in range(3):
+        wx, wy, wz = hc[j, 0] - p0[0], hc[j, 1] - p0[1], hc[j, 2] - p0[2]
+        b1 = frames[t, F_G1] * wx + frames[t, F_G1 + 1] * wy + frames[t, F_G1 + 2] * wz
+        b2 = frames[t, F_G2] * wx + frames[t, F_G2 + 1] * wy + frames[t, F_G2 + 2] * wz
+        out1 = out1 and b1 < -shift * g1 - _B_TOL
+        out2 = out2 and b2 < -shift * g2 - _B_TOL
+        out0 = out0 and (1.0 - b1 - b2) < -shift * g0 - _B_TOL
+    return not (out0 or out1 or out2)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _gather(positions, triangles, h, out):
+    for j in range(3):
+        v = triangles[h, j]
+        out[j, 0] = positions[v, 0]
+        out[j, 1] = positions[v, 1]
+        out[j, 2] = positions[v, 2]
+
+
+@njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+def _pair_pass(positions, triangles, low_corners, frames, suitable, cell_lo, lo, cell, dims, cell_starts,
+               cell_low, reach, counts, tri, write):
+    """Count (write=False: counts[chunk, L] += 1) or write (counts holds each (chunk, L)'s next slot) the pairs,
+    each high triangle's low triangles in one chunk, chunks in order: each L lists its H ascending."""
+    n = triangles.shape[0]
+    chunks = counts.shape[0]
+    for c in prange(chunks):
+        a_lo = np.empty(3, np.int64)
+        a_hi = np.empty(3, np.int64)
+        h_lo = np.empty(3)
+        h_hi = np.empty(3)
+        hc = np.empty((3, 3))
+        for h in range(n * c // chunks, n * (c + 1) // chunks):
+            _gather(positions, triangles, h, hc)
+            finite = True
+            for k in range(3):
+                h_lo[k] = min(hc[0, k], hc[1, k], hc[2, k])
+                h_hi[k] = max(hc[0, k], hc[1, k], hc[2, k])
+                finite = finite and abs(h_lo[k]) < math.inf and abs(h_hi[k]) < math.inf
+            if not finite or not _cell_range(h_lo, h_hi, lo, cell, dims, a_lo, a_hi):
+                continue
+            for x in range(a_lo[0], a_hi[0] + 1):
+                for y in range(a_lo[1], a_hi[1] + 1):
+                    for z in range(a_lo[2], a_hi[2] + 1):
+                        cidx = (x * dims[1] + y) * dims[2] + z
+                        for k in range(cell_starts[cidx], cell_starts[cidx + 1]):
+                            t = cell_low[k]
+                            # each (H, L) once: in the first cell both boxes share
+                            if (x != max(a_lo[0], cell_lo[t, 0]) or y != max(a_lo[1], cell_lo[t, 1])
+                                    or z != max(a_lo[2], cell_lo[t, 2])):
+                                continue
+                            if not _may_meet(hc, low_corners, frames, t, reach):
+                                continue
+                            if write:
+                                tri[counts[c, t]] = h
+                            counts[c, t] += 1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _plane_length(low, d1, d2):
+    """|d1·(P1 − P0) + d2·(P2 − P0)|: a step in b as a length."""
+    dx = d1 * (low[1, 0] - low[0, 0]) + d2 * (low[2, 0] - low[0, 0])
+    dy = d1 * (low[1, 1] - low[0, 1]) + d2 * (low[2, 1] - low[0, 1])
+    dz = d1 * (low[1, 2] - low[0, 2]) + d2 * (low[2, 2] - low[0, 2])
+    return math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+@njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def _project(x, y, z, low, nrm, fr):
+    """Barycentrics b of the ray of low triangle `low` (3, 3) through (x, y, z): P(b) + s·N(b) = (x, y, z).
+    Returns (b1, b2, s, c, tau, error bound in lengths, ok); c = n·N(b), tau = the length of N(b)'s part in
+    the plane."""
+    p0 = low[0]
+    wx, wy, wz = x - p0[0], y - p0[1], z - p0[2]
+    nx, ny, nz = fr[F_N], fr[F_N + 1], fr[F_N + 2]
+    h = nx * wx + ny * wy + nz * wz
+    b1 = fr[F_G1] * wx + fr[F_G1 + 1] * wy + fr[F_G1 + 2] * wz
+    b2 = fr[F_G2] * wx + fr[F_G2 + 1] * wy + fr[F_G2 + 2] * wz
+    step = 0.0
+    s = 0.0
+    c = 1.0
+    mx = my = mz = 0.0
+    for _ in range(_ITERATIONS):
+        b0 = 1.0 - b1 - b2
+        mx = b0 * nrm[0, 0] + b1 * nrm[1, 0] + b2 * nrm[2, 0]
+        my = b0 * nrm[0, 1] + b1 * nrm[1, 1] + b2 * nrm[2, 1]
+        mz = b0 * nrm[0, 2] + b1 * nrm[1, 2] + b2 * nrm[2, 2]
+        c = nx * mx + ny * my + nz * mz
+        if not (c > 0.0):
+            return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False
+        s = h / c
+        qx, qy, qz = wx - s * mx, wy - s * my, wz - s * mz
+        n1 = fr[F_G1] * qx + fr[F_G1 + 1] * qy + fr[F_G1 + 2] * qz
+        n2 = fr[F_G2] * qx + fr[F_G2 + 1] * qy + fr[F_G2 + 2] * qz
+        d1, d2 = n1 - b1, n2 - b2
+        step = _plane_length(low, d1, d2)
+        b1, b2 = n1, n2
+    b0 = 1.0 - b1 - b2
+    mx = b0 * nrm[0, 0] + b1 * nrm[1, 0] + b2 * nrm[2, 0]
+    my = b0 * nrm[0, 1] + b1 * nrm[1, 1] + b2 * nrm[2, 1]
+    mz = b0 * nrm[0, 2] + b1 * nrm[1, 2] + b2 * nrm[2, 2]
+    c = nx * mx + ny * my + nz * mz
+    if not (c > 0.0):
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False
+    s = h / c
+    tau = math.sqrt(max(mx * mx + my * my + mz * mz - c * c, 0.0))  # |N|'s part in the plane
+    # In plane coordinates the step map's derivative is −s·Uᵀ·Q·D = −s·(Uᵀ·D − (Uᵀ·N)(nᵀ·D)/c), Q the
+    # projection onto L's plane along N; a quarter more, as it is taken at the last iterate only.
+    k = 1.25 * abs(s) * (fr[F_GF] + tau * fr[F_NF] / c)
+    if not (k < _KAPPA_MAX):
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False
+    err = step * k / (1.0 - k)
+    ok = abs(b1) < math.inf and abs(b2) < math.inf and err < math.inf
+    return b1, b2, s, c, tau, err, ok
+
+
+_BLOCK = 1 << 16  # samples of one low triangle whose rays are held at once (a quad's triangle has millions)
+_FAR = 1 << 30  # a box without bounds
+
+
+@njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def _box(hc, low, nrm, fr, corners, s_hit, ku, kv):
+    """The sample cells [c_lo, c_hi] × [r_lo, r_hi] in which the ray of any sample of L that hits high triangle
+    hc starts: the projections' box grown by the margin (module docstring), or every cell where the margin does
+    not hold. ku, kv: sample cells per unit length in L's plane along the grid's two axes (the norms of the rows
+    of M·B)."""
+    u0, v0 = corners[0, 0], corners[0, 1]
+    ua, va = corners[1, 0] - u0, corners[1, 1] - v0
+    ub, vb = corners[2, 0] - u0, corners[2, 1] - v0
+    a1, a2, sa, ca, ta, ea, oka = _project(hc[0, 0], hc[0, 1], hc[0, 2], low, nrm, fr)
+    b1, b2, sb, cb, tb, eb, okb = _project(hc[1, 0], hc[1, 1], hc[1, 2], low, nrm, fr)
+    c1, c2, sc, cc, tc, ec, okc = _project(hc[2, 0], hc[2, 1], hc[2, 2], low, nrm, fr)
+    if not (oka and okb and okc):
+        return -_FAR, _FAR, -_FAR, _FAR
+    s_max = max(s_hit, abs(sa), abs(sb), abs(sc))
+    kappa = s_max * (fr[F_GF] + max(ta, tb, tc) * fr[F_NF] / min(ca, cb, cc))
+    if not (kappa < _KAPPA_MAX):
+        return -_FAR, _FAR, -_FAR, _FAR
+    err = max(ea, eb, ec)
+    ulo = min(a1 * ua + a2 * ub, b1 * ua + b2 * ub, c1 * ua + c2 * ub) + u0
+    uhi = max(a1 * ua + a2 * ub, b1 * ua + b2 * ub, c1 * ua + c2 * ub) + u0
+    vlo = min(a1 * va + a2 * vb, b1 * va + b2 * vb, c1 * va + c2 * vb) + v0
+    vhi = max(a1 * va + a2 * vb, b1 * va + b2 * vb, c1 * va + c2 * vb) + v0
+    # the projections' diameter in L's plane, in lengths
+    rho = max(_plane_length(low, a1 - b1, a2 - b2), _plane_length(low, b1 - c1, b2 - c2),
+              _plane_length(low, c1 - a1, c2 - a2))
+    rho += 2.0 * err
+    reach_off = kappa * rho / (1.0 - kappa) + err  # in lengths, in the plane
+    # and rounding: samples find their cell from their barycentrics by the same formula, in float64
+    fuzz = 1e-6 * (1.0 + abs(ua) + abs(ub) + abs(va) + abs(vb))
+    ulo -= ku * reach_off + fuzz
+    uhi += ku * reach_off + fuzz
+    vlo -= kv * reach_off + fuzz
+    vhi += kv * reach_off + fuzz
+    if not (ulo <= uhi and vlo <= vhi):
+        return -_FAR, _FAR, -_FAR, _FAR
+    return (int(math.floor(max(ulo, -_FAR))), int(math.floor(min(uhi, _FAR))),
+            int(math.floor(max(vlo, -_FAR))), int(math.floor(min(vhi, _FAR))))
+
+
+@njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+def _cast(starts, tri, frames, suitable, records, positions, triangles, low_corners, low_normals, xy, y0, y1, gw,
+          first, runs, bary, texel, front, back, reach, skip_back, hit_tri, hit_bary, hit_dist, hit_kind):
+    """Low triangles [runs[k], runs[k + 1]) are one parallel task (a band's triangles are often one run of
+    indices: split evenly by index, one thread would get them all)."""
+    for k in prange(runs.shape[0] - 1):
+        for t in range(runs[k], runs[k + 1]):
+            _cast_low(t, starts, tri, frames, suitable, records, positions, triangles, low_corners, low_normals, xy,
+                      y0, y1, gw, first, bary, texel, front, back, reach, skip_back, hit_tri, hit_bary, hit_dist,
+                      hit_kind)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _cast_low(t, starts, tri, frames, suitable, records, positions, triangles, low_corners, low_normals, xy, y0, y1,
+              gw, first, bary, texel, front, back, reach, skip_back, hit_tri, hit_bary, hit_dist, hit_kind):
+    tmax = front + back
+    tol = 1e-9 * (1.0 + tmax)
+    f0 = first[t]
+    f1 = first[t + 1]
+    if f1 == f0:
+        return
+    for f in range(f0, f1):
+        hit_tri[f] = -1
+        hit_kind[f] = NOT_CAST
+    if not suitable[t]:
+        return
+    corners = xy[t]
+    # L's sample cells in this band, in fragment's order: each (row, column) piece is one fragment
+    ja, jb = _row_range(corners, y0, y1)
+    if jb <= ja:
+        return
+    poly = np.empty((10, 2))
+    band = np.empty((10, 2))
+    row_ia = np.zeros(jb - ja, np.int64)
+    row_ib = np.zeros(jb - ja, np.int64)
+    count = 0
+    for j in range(ja, jb):
+        m = _band(corners, poly, band, j)
+        if m >= 3:
+            ia, ib = _col_range(poly, m, gw)
+            if ib > ia:
+                row_ia[j - ja] = ia
+                row_ib[j - ja] = ib
+                count += ib - ia
+    if count != f1 - f0:
+        return  # not fragment's enumeration (cannot happen): left to the walk
+    col_lo = gw
+    col_hi = 0
+    for r in range(jb - ja):
+        if row_ib[r] > row_ia[r]:
+            col_lo = min(col_lo, row_ia[r])
+            col_hi = max(col_hi, row_ib[r])
+    fr = frames[t]
+    nrm = low_normals[t]
+    ua, va = corners[1, 0] - corners[0, 0], corners[1, 1] - corners[0, 1]
+    ub, vb = corners[2, 0] - corners[0, 0], corners[2, 1] - corners[0, 1]
+    # M·B: plane coordinates to sample cells; the norm of each row bounds one axis' stretch
+    ku = math.sqrt((ua * fr[F_B11]) ** 2 + (ua * fr[F_B12] + ub * fr[F_B22]) ** 2) * (1.0 + 1e-9)
+    kv = math.sqrt((va * fr[F_B11]) ** 2 + (va * fr[F_B12] + vb * fr[F_B22]) ** 2) * (1.0 + 1e-9)
+    s_hit = reach / (0.999 * fr[F_CMIN])
+    p_a = starts[t]
+    n_pairs = starts[t + 1] - p_a
+    boxes = np.empty((n_pairs, 4), np.int32)
+    hc = np.empty((3, 3))
+    for p in range(n_pairs):
+        _gather(positions, triangles, tri[p_a + p], hc)
+        c_lo, c_hi, r_lo, r_hi = _box(hc, low_corners[t], nrm, fr, corners, s_hit, ku, kv)
+        boxes[p, 0] = c_lo
+        boxes[p, 1] = c_hi
+        boxes[p, 2] = r_lo
+        boxes[p, 3] = r_hi
+    # blocks of rows, at most _BLOCK samples each (one row at least)
+    ra = ja
+    f_row = f0
+    while ra < jb:
+        rb = ra
+        held = 0
+        while rb < jb and (rb == ra or held + row_ib[rb - ja] - row_ia[rb - ja] <= _BLOCK):
+            held += max(row_ib[rb - ja] - row_ia[rb - ja], 0)
+            rb += 1
+        _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, p_a, tri, records, low_corners[t], nrm,
+                    corners, bary, texel, front, tmax, tol, skip_back, hit_tri, hit_bary, hit_dist, hit_kind)
+        f_row += held
+        ra = rb
+
+
+@njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def _test(records, h, ray, r, tmax, tol, skip_back):
+    """raycast._visit's test of high triangle h against held ray r, over the union of the walk's voxel spans:
+    (hit, t, b1, b2), t and the barycentrics already divided."""
+    dx, dy, dz = ray[r, 3], ray[r, 4], ray[r, 5]
+    rnx = records[h, R_NX]
+    rny = records[h, R_NY]
+    rnz = records[h, R_NZ]
+    wx = ray[r, 0] - records[h, R_V0X]
+    wy = ray[r, 1] - records[h, R_V0Y]
+    wz = ray[r, 2] - records[h, R_V0Z]
+    den = rnx * dx + rny * dy + rnz * dz
+    num = -(rnx * wx + rny * wy + rnz * wz)
+    flip = -1.0 if den < 0.0 else 1.0
+    den *= flip
+    num *= flip
+    if not ((den > 0.0) & (num >= -tol * den) & (num <= (tmax + tol) * den) & (num < ray[r, 6] * den)):
+        return False, 0.0, 0.0, 0.0
+    e1x = records[h, R_E1X]
+    e1y = records[h, R_E1Y]
+    e1z = records[h, R_E1Z]
+    e2x = records[h, R_E2X]
+    e2y = records[h, R_E2Y]
+    e2z = records[h, R_E2Z]
+    b1 = den * (e1x * wx + e1y * wy + e1z * wz) + num * (e1x * dx + e1y * dy + e1z * dz)
+    b2 = den * (e2x * wx + e2y * wy + e2z * wz) + num * (e2x * dx + e2y * dy + e2z * dz)
+    eps = _BARY_EPS * den
+    ok = (b1 >= -eps) & (b2 >= -eps) & (b1 + b2 <= den + eps)
+    if skip_back:
+        ok = ok & (rnx * dx + rny * dy + rnz * dz <= 0.0)  # −d is the low normal
+    if not ok:
+        return False, 0.0, 0.0, 0.0
+    inv = 1.0 / den
+    return True, max(num * inv, 0.0), b1 * inv, b2 * inv
+
+
+@njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, p_a, tri, records, low_pos, nrm, corners, bary,
+                texel, front, tmax, tol, skip_back, hit_tri, hit_bary, hit_dist, hit_kind):
+    """Rows [ra, rb) of one low triangle: its fragments f_row .. f_row + held − 1.
+
+    A sample is found by the cell its ray starts in, from its own barycentrics: a sliver piece's centroid can
+    lie cells away from its texel, and float32 barycentrics a hair outside it. The few samples whose cell is
+    outside this block's, or taken, are tested on their own against every box that holds their cell."""
+    if held == 0:
+        return
+    b_lo = 1 << 62
+    b_hi = 0
+    for j in range(ra, rb):
+        if row_ib[j - ja] > row_ia[j - ja]:
+            b_lo = min(b_lo, row_ia[j - ja])
+            b_hi = max(b_hi, row_ib[j - ja])
+    width = b_hi - b_lo
+    slot = np.full((rb - ra) * width, -1, np.int32)  # cell -> held sample
+    cell_of = np.empty((held, 2), np.int64)  # each sample's (column, row)
+    strays = np.empty(held, np.int32)
+    n_strays = 0
+    u0, v0 = corners[0, 0], corners[0, 1]
+    ua, va = corners[1, 0] - u0, corners[1, 1] - v0
+    ub, vb = corners[2, 0] - u0, corners[2, 1] - v0
+    # the rays as the walk sets them up (raycast._cast_samples); best t in column 6, -1 where there is no ray
+    ray = np.empty((held, 7))
+    for r in range(held):
+        f = f_row + r
+        hit_kind[f] = 0
+        ray[r, 6] = -1.0
+        if texel[f] < 0:
+            continue
+        b1 = np.float64(bary[f, 0])
+        b2 = np.float64(bary[f, 1])
+        b0 = 1.0 - b1 - b2
+        px, py, pz = _interpolate(low_pos, b0, b1, b2)
+        nx, ny, nz = _interpolate(nrm, b0, b1, b2)
+        length = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if not (length > 0.0):
+            continue
+        if not (b0 >= -_B_TOL and b1 >= -_B_TOL and b2 >= -_B_TOL):
+            hit_kind[f] = NOT_CAST  # outside the prism the pairs were made for
+            continue
+        nx /= length
+        ny /= length
+        nz /= length
+        ray[r, 0] = px + front * nx
+        ray[r, 1] = py + front * ny
+        ray[r, 2] = pz + front * nz
+        ray[r, 3] = -nx
+        ray[r, 4] = -ny
+        ray[r, 5] = -nz
+        ray[r, 6] = math.inf
+        hit_bary[f, 0] = 0.0
+        hit_bary[f, 1] = 0.0
+        u = u0 + b1 * ua + b2 * ub
+        v = v0 + b1 * va + b2 * vb
+        ci = int(math.floor(min(max(u, -_FAR), _FAR)))
+        cj = int(math.floor(min(max(v, -_FAR), _FAR)))
+        cell_of[r, 0] = ci
+        cell_of[r, 1] = cj
+        if ci >= b_lo and ci < b_hi and cj >= ra and cj < rb and slot[(cj - ra) * width + (ci - b_lo)] < 0:
+            slot[(cj - ra) * width + (ci - b_lo)] = r
+        else:
+            strays[n_strays] = r
+            n_strays += 1
+    for p in range(boxes.shape[0]):
+        r_lo = max(boxes[p, 2], ra)
+        r_hi = min(boxes[p, 3], rb - 1)
+        c_lo = max(boxes[p, 0], b_lo)
+        c_hi = min(boxes[p, 1], b_hi - 1)
+        if r_lo > r_hi or c_lo > c_hi:
+            continue
+        h = tri[p_a + p]
+        for j in range(r_lo, r_hi + 1):
+            for i in range(c_lo, c_hi + 1):
+                r = slot[(j - ra) * width + (i - b_lo)]
+                if r < 0:
+                    continue
+                hit, t_hit, h1, h2 = _test(records, h, ray, r, tmax, tol, skip_back)
+                if hit:
+                    ray[r, 6] = t_hit
+                    hit_tri[f_row + r] = h
+                    hit_bary[f_row + r, 0] = h1
+                    hit_bary[f_row + r, 1] = h2
+    for k in range(n_strays):
+        r = strays[k]
+        ci = cell_of[r, 0]
+        cj = cell_of[r, 1]
+        for p in range(boxes.shape[0]):
+            if not (boxes[p, 0] <= ci and ci <= boxes[p, 1] and boxes[p, 2] <= cj and cj <= boxes[p, 3]):
+                continue
+            h = tri[p_a + p]
+            hit, t_hit, h1, h2 = _test(records, h, ray, r, tmax, tol, skip_back)
+            if hit:
+                ray[r, 6] = t_hit
+                hit_tri[f_row + r] = h
+                hit_bary[f_row + r, 0] = h1
+                hit_bary[f_row + r, 1] = h2
+    for r in range(held):
+        f = f_row + r
+        if ray[r, 6] >= 0.0:
+            hit_dist[f] = front - ray[r, 6]
+            if hit_tri[f] >= 0:
+                hit_kind[f] = 1
+
+
+def cast_footprint(pairs: Pairs, records: np.ndarray, positions: np.ndarray, triangles: np.ndarray, frags,
+                   low_corners: np.ndarray, low_normals: np.ndarray, corner_uvs: np.ndarray, width: int, height: int,
+                   sub: int, rows: tuple[int, int], front: float, back: float, ignore_backfaces: bool = False):
+    """cast_samples' outside-in rule, without a cage, for the fragments that `fragment(corner_uvs, width, height,
+    sub, rows)` returned (all of them, in its order). Returns (triangle or -1, barycentrics, signed distance,
+    kind: 0 miss, 1 hit, NOT_CAST for the samples of low triangles left to the walk)."""
+    positions, triangles = _high(positions, triangles)
+    if records.shape != (len(triangles), 12):
+        raise ValueError("records must have one row of 12 per high triangle")
+    low_corners = np.ascontiguousarray(low_corners, np.float64)
+    low_normals = np.ascontiguousarray(low_normals, np.float32)
+    if len(pairs.starts) != len(low_corners) + 1:
+        raise ValueError("pairs were made for another low mesh")
+    n = len(frags.texel)
+    n_low = len(low_corners)
+    first = np.zeros(n_low + 1, np.int64)
+    np.cumsum(np.bincount(frags.triangle, minlength=n_low), out=first[1:])
+    if n and not (np.diff(frags.triangle) >= 0).all():
+        raise ValueError("fragments must be in fragment()'s order")
+    hit_tri = np.empty(n, np.int32)
+    hit_bary = np.zeros((n, 2), np.float32)
+    hit_dist = np.zeros(n, np.float32)
+    hit_kind = np.empty(n, np.int8)
+    xy = texel_coordinates(np.ascontiguousarray(corner_uvs, np.float64), width, height, sub)
+    parts = max(1, min(n_low, 4 * get_num_threads()))
+    runs = np.searchsorted(first[:-1], n * np.arange(parts + 1, dtype=np.int64) // parts).astype(np.int64)
+    runs[-1] = n_low
+    _cast(pairs.starts, pairs.tri, pairs.frames, pairs.suitable, records, positions, triangles, low_corners,
+          low_normals, xy, rows[0] * sub, rows[1] * sub, width * sub, first, runs, frags.bary, frags.texel,
+          float(front), float(back), pairs.reach, bool(ignore_backfaces), hit_tri, hit_bary, hit_dist, hit_kind)
+    return hit_tri, hit_bary, hit_dist, hit_kind

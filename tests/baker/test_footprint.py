@@ -1,0 +1,158 @@
+"""The cast by footprint (baker.footprint) against brute force and against the voxel walk it replaces."""
+import numpy as np
+import pytest
+
+from baker.footprint import NOT_CAST, cast_footprint, pair_triangles
+from baker.fragment import fragment
+from baker.mesh import Mesh, smooth_normals
+from baker.pipeline import bake
+from baker.raycast import build_records, cast_samples
+from baker.settings import BakeSettings
+from baker.voxelize import voxelize
+from tests.baker.test_rays import icosphere, uv_sphere
+from tests.reference.brute import first_hit
+
+
+def bumpy(subdivisions_mesh, amplitude, seed):
+    """An icosphere with its vertices moved radially by random amounts: folds, slopes, no closed form needed."""
+    rng = np.random.default_rng(seed)
+    v = subdivisions_mesh.positions * (1.0 + amplitude * rng.uniform(-1, 1, (len(subdivisions_mesh.positions), 1)))
+    return Mesh(v, subdivisions_mesh.triangles, smooth_normals(v, subdivisions_mesh.triangles))
+
+
+def low_arrays(low):
+    return (np.ascontiguousarray(low.corner_positions(), np.float64),
+            np.ascontiguousarray(low.corner_normals, np.float32))
+
+
+def both(low, high, size, sub, front, back, rows=None, ignore_backfaces=False):
+    rows = rows or (0, size)
+    frags = fragment(low.corner_uvs, size, size, sub, rows)
+    lc, ln = low_arrays(low)
+    pairs = pair_triangles(lc, ln, high.positions, high.triangles, front, back)
+    records = build_records(high.corner_positions())
+    by_footprint = cast_footprint(pairs, records, high.positions, high.triangles, frags, lc, ln, low.corner_uvs,
+                                  size, size, sub, rows, front, back, ignore_backfaces)
+    grid = voxelize(high.positions, high.triangles)
+    walked = cast_samples(grid, "outside-in", frags, lc, ln, None, front, back, ignore_backfaces)
+    return frags, pairs, by_footprint, walked
+
+
+@pytest.fixture(scope="module")
+def sphere_pair():
+    # a lat/long low sphere (sliver triangles at the poles) and a rough high sphere
+    return uv_sphere(1.0, 24, 12), bumpy(icosphere(1.0), 0.03, 1)
+
+
+@pytest.mark.parametrize("size,sub,rows", [(96, 1, None), (48, 2, None), (96, 1, (30, 61))])
+def test_hits_match_a_brute_force_first_hit(sphere_pair, size, sub, rows):
+    low, high = sphere_pair
+    front = back = 0.08
+    frags, pairs, (tri, bary, dist, kind), _ = both(low, high, size, sub, front, back, rows)
+    assert pairs.suitable.all()
+    lc, ln = low_arrays(low)
+    corners = high.corner_positions()
+    rng = np.random.default_rng(0)
+    checked = 0
+    for f in rng.choice(np.flatnonzero(frags.texel >= 0), 400, replace=False):
+        t = frags.triangle[f]
+        b1, b2 = float(frags.bary[f, 0]), float(frags.bary[f, 1])
+        w = np.array([1 - b1 - b2, b1, b2])
+        p = w @ lc[t]
+        n = w @ ln[t].astype(np.float64)
+        n /= np.linalg.norm(n)
+        t_ref, tri_ref = first_hit(p + front * n, -n, corners, front + back)
+        if tri_ref < 0:
+            assert tri[f] == -1 and kind[f] == 0
+            continue
+        assert kind[f] == 1
+        # the same surface point; on a shared edge either triangle may own it
+        assert abs((front - dist[f]) - t_ref) < 1e-5, (f, t_ref, front - dist[f])
+        if tri[f] != tri_ref:
+            assert set(high.triangles[tri[f]]) & set(high.triangles[tri_ref])
+        checked += 1
+    assert checked > 300
+
+
+@pytest.mark.parametrize("size,sub,front,back", [(128, 1, 0.08, 0.08), (64, 2, 0.05, 0.12), (64, 4, 0.12, 0.02)])
+def test_same_hits_as_the_walk(sphere_pair, size, sub, front, back):
+    frags, _, by_footprint, walked = both(*sphere_pair, size, sub, front, back)
+    for a, b in zip(by_footprint, walked):
+        np.testing.assert_array_equal(a, b)
+    assert (by_footprint[3] == 1).mean() > 0.9
+
+
+def test_ignore_backfaces_as_the_walk():
+    """A shell whose inner layer faces inward: with backfaces ignored, rays skip it as the walk does."""
+    outer = icosphere(1.0)
+    inner = icosphere(1.04, inward=True)  # outside the outer one and facing in: a backface to every ray
+    high = Mesh(np.vstack([outer.positions, inner.positions]),
+                np.vstack([outer.triangles, inner.triangles + len(outer.positions)]),
+                np.concatenate([outer.corner_normals, inner.corner_normals]))
+    low = uv_sphere(0.99, 16, 8)
+    for ignore in (False, True):
+        _, _, by_footprint, walked = both(low, high, 64, 1, 0.08, 0.05, ignore_backfaces=ignore)
+        for a, b in zip(by_footprint, walked):
+            np.testing.assert_array_equal(a, b)
+        hit = by_footprint[3] == 1
+        inner_hits = (by_footprint[0][hit] >= len(outer.triangles)).mean()
+        assert hit.mean() > 0.9
+        # the coarse low sphere's chords start some rays inside the outer layer
+        assert (inner_hits == 0) if ignore else (inner_hits > 0.8)
+
+
+def test_low_triangles_whose_normals_turn_away_are_left_to_the_walk(sphere_pair):
+    low, high = sphere_pair
+    normals = low.corner_normals.copy()
+    normals[5, 0] *= -1  # one corner normal flipped: that triangle's rays cross
+    odd = Mesh(low.positions, low.triangles, normals, low.corner_uvs)
+    frags, pairs, (tri, _, _, kind), _ = both(odd, high, 64, 1, 0.08, 0.08)
+    assert not pairs.suitable[5] and pairs.suitable.sum() == len(low.triangles) - 1
+    mine = frags.triangle == 5
+    assert mine.any() and (kind[mine] == NOT_CAST).all() and (tri[mine] == -1).all()
+    assert (kind[~mine] != NOT_CAST).all()
+    # the bake casts those by the walk: the whole result is the walk's
+    settings = BakeSettings(size=64, space="object", front=0.08, back=0.08, padding=0)
+    by_default = bake(odd, high, settings)
+    walked = bake(odd, high, settings.model_copy(update={"fallback": "nearest"}))  # fallback: the walk's path
+    assert by_default.report["cast"] == {"method": "footprint", "pairs": len(pairs), "low_triangles_walked": 1}
+    assert walked.report["cast"] == {"method": "walk"}
+    assert by_default.report["rays"]["misses"] == 0 == walked.report["rays"]["misses"]
+    np.testing.assert_array_equal(by_default.images["normal"], walked.images["normal"])
+
+
+def test_a_two_triangle_quad_in_several_blocks():
+    """A quad's triangles each hold more samples than one block of rays: blocks must not lose any."""
+    xy = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], np.float64)
+    tri = np.array([[0, 1, 2], [0, 2, 3]], np.int32)
+    low = Mesh(xy, tri, np.tile(np.float32([0, 0, 1]), (2, 3, 1)), xy[tri][..., :2].copy())
+    rng = np.random.default_rng(3)
+    g = np.linspace(0, 1, 41)
+    gx, gy = np.meshgrid(g, g)
+    pos = np.column_stack([gx.ravel(), gy.ravel(), 0.02 * rng.uniform(-1, 1, gx.size)])
+    faces = []
+    for j in range(40):
+        for i in range(40):
+            a = j * 41 + i
+            faces += [[a, a + 1, a + 42], [a, a + 42, a + 41]]
+    faces = np.array(faces, np.int32)
+    high = Mesh(pos, faces, smooth_normals(pos, faces))
+    frags, _, by_footprint, walked = both(low, high, 512, 1, 0.05, 0.05)
+    assert np.bincount(frags.triangle).min() > (1 << 16)
+    for a, b in zip(by_footprint, walked):
+        np.testing.assert_array_equal(a, b)
+    assert (by_footprint[3] == 1).all()
+
+
+def test_bad_input_is_refused(sphere_pair):
+    low, high = sphere_pair
+    lc, ln = low_arrays(low)
+    with pytest.raises(ValueError, match="index out of range"):
+        pair_triangles(lc, ln, high.positions, high.triangles + len(high.positions), 0.1, 0.1)
+    with pytest.raises(ValueError, match="non-negative"):
+        pair_triangles(lc, ln, high.positions, high.triangles, -0.1, 0.1)
+    pairs = pair_triangles(lc, ln, high.positions, high.triangles, 0.1, 0.1)
+    frags = fragment(low.corner_uvs, 16, 16, 1, (0, 16))
+    with pytest.raises(ValueError, match="records"):
+        cast_footprint(pairs, np.zeros((3, 12)), high.positions, high.triangles, frags, lc, ln, low.corner_uvs,
+                       16, 16, 1, (0, 16), 0.1, 0.1)
