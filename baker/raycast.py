@@ -9,6 +9,17 @@ entry t and stops once the next voxel's entry t is beyond the best hit so far.
   walk's hit, so the nearest |t| wins.
 
 Comparisons are written in positive form so that NaN fails them; there is no fastmath here.
+
+Where the cast's time goes (1.3M-triangle sphere, 2048², AMD EPYC, 2 threads): per ray 11.9 voxel steps, the first
+occupied voxel at step 10, 1.6 occupied voxels, 19 triangles tested, 11 of them past the plane test. The walk alone
+is 0.2 s of the 0.67 s; the triangle tests are the rest, at about 31 cycles each, and they are bound by neither
+memory (records copied into voxel order: same time) nor the plane test's branch (a branch-free test: same time).
+Measured, same hits, and not kept: each voxel's list sorted by height along its dominant normal axis, with a break
+once no triangle left can be hit before the limit (cast 0 to 8% faster, 0.11 s to sort); 4-ray packets walking slabs
+of their dominant axis (2.5 times slower: a packet meets many more triangles than one ray); a grid with twice or
+four times the voxels (cast 0.07 to 0.10 s faster, voxelizing as much slower); each voxel's list copied into arrays
+per field, tested in a loop that LLVM vectorises (AVX-512 on this CPU) with the hits picked after it (2 to 11%
+slower at this grid; 6% faster only at 94 triangles per voxel, where the cast takes three times as long).
 """
 from __future__ import annotations
 
