@@ -47,6 +47,7 @@ _KAPPA_MAX = 0.5
 _B_TOL = 1e-6  # samples may lie this far (in barycentrics) outside their low triangle; farther ones are walked
 _ITERATIONS = 2  # fixed-point steps per projection; each shrinks the error by κ (about 0.06 on the sphere)
 NOT_CAST = -1  # kind of a sample left to the walk
+_CAP = 8  # low triangles per high triangle in the pairing table; more are found again
 CELLS_PER_LOW = 32.0  # coarse cells per low triangle (8 and 128 measured slower)
 
 # per low triangle, in `frames`: plane normal n, rows G1 and G2 (plane to b), the least n·N_i, tan θ, ‖Uᵀ·D‖
@@ -66,6 +67,8 @@ class Pairs:
     starts: np.ndarray  # (L + 1,) int64: L's high triangles are tri[starts[L]:starts[L + 1]], ascending
     tri: np.ndarray  # (P,) int32
     reach: float
+    boxes: np.ndarray | None = None  # (P, 4) int32 sample cells of each pair (`_box`), for boxes_key's grid
+    boxes_key: tuple | None = None
 
     def __len__(self) -> int:
         return len(self.tri)
@@ -115,18 +118,32 @@ def pair_triangles(low_corners: np.ndarray, low_normals: np.ndarray, positions: 
     cell_lo = np.zeros((n_low, 3), np.int64)
     cell_hi = np.zeros((n_low, 3), np.int64)
     cell_starts, cell_low = _low_cells(boxes, suitable, lo, cell, dims, cell_lo, cell_hi)
-    chunks = max(1, min(len(triangles) // 4096, 8 * get_num_threads()))
-    counts = np.zeros((chunks, n_low), np.int64)
+    # One geometric pass: each high triangle's first _CAP low triangles into a table (a very few meet more:
+    # found again, all of them), then a counting sort by low triangle that keeps each list ascending.
+    n_high = len(triangles)
+    everyone = np.arange(n_high, dtype=np.int64)
+    found = np.empty(n_high * _CAP, np.int32)
+    total = np.zeros(n_high, np.int64)
     _pair_pass(positions, triangles, low_corners, frames, suitable, cell_lo, lo, cell, dims, cell_starts,
-               cell_low, reach, counts, np.zeros(0, np.int32), False)
-    per_low = counts.sum(axis=0)
+               cell_low, reach, everyone, everyone * _CAP, _CAP, found, total, True)
+    h_starts = np.zeros(n_high + 1, np.int64)
+    np.cumsum(total, out=h_starts[1:])
+    ragged = np.empty(int(h_starts[-1]), np.int32)
+    _copy_found(found, total, h_starts, ragged)
+    more = np.flatnonzero(total > _CAP)
+    if len(more):
+        _pair_pass(positions, triangles, low_corners, frames, suitable, cell_lo, lo, cell, dims, cell_starts,
+                   cell_low, reach, more, h_starts[more], 1 << 62, ragged, total, False)
+    del found
+    chunks = max(1, min(n_high // 4096, 8 * get_num_threads()))
+    counts = np.zeros((chunks, n_low), np.int64)
+    _count_by_low(h_starts, ragged, counts)
     starts = np.zeros(n_low + 1, np.int64)
-    np.cumsum(per_low, out=starts[1:])
+    np.cumsum(counts.sum(axis=0), out=starts[1:])
     # chunk c of low triangle L writes from starts[L] + the counts of L in the chunks before c
     offsets = (starts[:-1][None, :] + np.cumsum(counts, axis=0) - counts).astype(np.int64)
     tri = np.empty(int(starts[-1]), np.int32)
-    _pair_pass(positions, triangles, low_corners, frames, suitable, cell_lo, lo, cell, dims, cell_starts,
-               cell_low, reach, offsets, tri, True)
+    _fill_by_low(h_starts, ragged, offsets, tri)
     return Pairs(frames, suitable, starts, tri, reach)
 
 
@@ -311,18 +328,19 @@ def _gather(positions, triangles, h, out):
 
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
 def _pair_pass(positions, triangles, low_corners, frames, suitable, cell_lo, lo, cell, dims, cell_starts,
-               cell_low, reach, counts, tri, write):
-    """Count (write=False: counts[chunk, L] += 1) or write (counts holds each (chunk, L)'s next slot) the pairs,
-    each high triangle's low triangles in one chunk, chunks in order: each L lists its H ascending."""
-    n = triangles.shape[0]
-    chunks = counts.shape[0]
+               cell_low, reach, which, out_at, cap, out, total, count):
+    """For high triangles which[i]: the low triangles whose prisms they may meet, the first `cap` of them
+    into out[out_at[i]:], and (with count) how many there are into total[which[i]]."""
+    n = which.shape[0]
+    chunks = max(1, min(n // 1024, 64))
     for c in prange(chunks):
         a_lo = np.empty(3, np.int64)
         a_hi = np.empty(3, np.int64)
         h_lo = np.empty(3)
         h_hi = np.empty(3)
         hc = np.empty((3, 3))
-        for h in range(n * c // chunks, n * (c + 1) // chunks):
+        for i in range(n * c // chunks, n * (c + 1) // chunks):
+            h = which[i]
             _gather(positions, triangles, h, hc)
             finite = True
             for k in range(3):
@@ -331,6 +349,7 @@ def _pair_pass(positions, triangles, low_corners, frames, suitable, cell_lo, lo,
                 finite = finite and abs(h_lo[k]) < math.inf and abs(h_hi[k]) < math.inf
             if not finite or not _cell_range(h_lo, h_hi, lo, cell, dims, a_lo, a_hi):
                 continue
+            got = 0
             for x in range(a_lo[0], a_hi[0] + 1):
                 for y in range(a_lo[1], a_hi[1] + 1):
                     for z in range(a_lo[2], a_hi[2] + 1):
@@ -343,9 +362,41 @@ def _pair_pass(positions, triangles, low_corners, frames, suitable, cell_lo, lo,
                                 continue
                             if not _may_meet(hc, low_corners, frames, t, reach):
                                 continue
-                            if write:
-                                tri[counts[c, t]] = h
-                            counts[c, t] += 1
+                            if got < cap:
+                                out[out_at[i] + got] = t
+                            got += 1
+            if count:
+                total[h] = got
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _copy_found(found, total, h_starts, ragged):
+    for h in prange(total.shape[0]):
+        if total[h] <= _CAP:
+            for k in range(total[h]):
+                ragged[h_starts[h] + k] = found[h * _CAP + k]
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _count_by_low(h_starts, ragged, counts):
+    n = h_starts.shape[0] - 1
+    chunks = counts.shape[0]
+    for c in prange(chunks):
+        for k in range(h_starts[n * c // chunks], h_starts[n * (c + 1) // chunks]):
+            counts[c, ragged[k]] += 1
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _fill_by_low(h_starts, ragged, offsets, tri):
+    """Each chunk of high triangles, in order, writes its (L, H) pairs at L's next slots: lists ascend by H."""
+    n = h_starts.shape[0] - 1
+    chunks = offsets.shape[0]
+    for c in prange(chunks):
+        for h in range(n * c // chunks, n * (c + 1) // chunks):
+            for k in range(h_starts[h], h_starts[h + 1]):
+                t = ragged[k]
+                tri[offsets[c, t]] = h
+                offsets[c, t] += 1
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -411,17 +462,17 @@ _FAR = 1 << 30  # a box without bounds
 
 
 @njit(cache=True, nogil=True, inline="always", error_model="numpy")
-def _box(hc, low, nrm, fr, corners, s_hit, ku, kv):
-    """The sample cells [c_lo, c_hi] × [r_lo, r_hi] in which the ray of any sample of L that hits high triangle
-    hc starts: the projections' box grown by the margin (module docstring), or every cell where the margin does
-    not hold. ku, kv: sample cells per unit length in L's plane along the grid's two axes (the norms of the rows
-    of M·B)."""
+def _box(pa, pb, pc, low, fr, corners, s_hit, ku, kv):
+    """The sample cells [c_lo, c_hi] × [r_lo, r_hi] in which the ray of any sample of L that hits a high
+    triangle starts, from its corners' projections pa, pb, pc (rows of `_project`'s results): their box grown
+    by the margin (module docstring), or every cell where the margin does not hold. ku, kv: sample cells per
+    unit length in L's plane along the grid's two axes (the norms of the rows of M·B)."""
     u0, v0 = corners[0, 0], corners[0, 1]
     ua, va = corners[1, 0] - u0, corners[1, 1] - v0
     ub, vb = corners[2, 0] - u0, corners[2, 1] - v0
-    a1, a2, sa, ca, ta, ea, oka = _project(hc[0, 0], hc[0, 1], hc[0, 2], low, nrm, fr)
-    b1, b2, sb, cb, tb, eb, okb = _project(hc[1, 0], hc[1, 1], hc[1, 2], low, nrm, fr)
-    c1, c2, sc, cc, tc, ec, okc = _project(hc[2, 0], hc[2, 1], hc[2, 2], low, nrm, fr)
+    a1, a2, sa, ca, ta, ea, oka = pa[0], pa[1], pa[2], pa[3], pa[4], pa[5], pa[6] > 0.0
+    b1, b2, sb, cb, tb, eb, okb = pb[0], pb[1], pb[2], pb[3], pb[4], pb[5], pb[6] > 0.0
+    c1, c2, sc, cc, tc, ec, okc = pc[0], pc[1], pc[2], pc[3], pc[4], pc[5], pc[6] > 0.0
     if not (oka and okb and okc):
         return -_FAR, _FAR, -_FAR, _FAR
     s_max = max(s_hit, abs(sa), abs(sb), abs(sc))
@@ -451,20 +502,76 @@ def _box(hc, low, nrm, fr, corners, s_hit, ku, kv):
 
 
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
-def _cast(starts, tri, frames, suitable, records, positions, triangles, low_corners, low_normals, xy, y0, y1, gw,
-          first, runs, bary, texel, front, back, reach, skip_back, hit_tri, hit_bary, hit_dist, hit_kind):
+def _boxes(starts, tri, frames, suitable, positions, triangles, low_corners, low_normals, xy, reach, runs, stamps,
+           slots, out):
+    """Every pair's box (`_box`); low triangles [runs[k], runs[k + 1]) are one parallel task."""
+    for k in prange(runs.shape[0] - 1):
+        # each high vertex is projected once per low triangle, not once per triangle that has it (six); one
+        # vertex table per run
+        stamp = stamps[k]
+        slot = slots[k]
+        for t in range(runs[k], runs[k + 1]):
+            if not suitable[t]:
+                continue
+            fr = frames[t]
+            corners = xy[t]
+            ua, va = corners[1, 0] - corners[0, 0], corners[1, 1] - corners[0, 1]
+            ub, vb = corners[2, 0] - corners[0, 0], corners[2, 1] - corners[0, 1]
+            # M·B: plane coordinates to sample cells; the norm of each row bounds one axis' stretch
+            ku = math.sqrt((ua * fr[F_B11]) ** 2 + (ua * fr[F_B12] + ub * fr[F_B22]) ** 2) * (1.0 + 1e-9)
+            kv = math.sqrt((va * fr[F_B11]) ** 2 + (va * fr[F_B12] + vb * fr[F_B22]) ** 2) * (1.0 + 1e-9)
+            s_hit = reach / (0.999 * fr[F_CMIN])
+            nrm = low_normals[t]
+            low = low_corners[t]
+            done = np.empty((3 * (starts[t + 1] - starts[t]), 7))
+            n_done = 0
+            for p in range(starts[t], starts[t + 1]):
+                for j in range(3):
+                    v = triangles[tri[p], j]
+                    if stamp[v] != t:
+                        stamp[v] = t
+                        slot[v] = n_done
+                        q1, q2, sv, cv, tv, ev, ok = _project(positions[v, 0], positions[v, 1], positions[v, 2], low,
+                                                             nrm, fr)
+                        row = done[n_done]
+                        row[0], row[1], row[2], row[3], row[4], row[5] = q1, q2, sv, cv, tv, ev
+                        row[6] = 1.0 if ok else 0.0
+                        n_done += 1
+                h = tri[p]
+                c_lo, c_hi, r_lo, r_hi = _box(done[slot[triangles[h, 0]]], done[slot[triangles[h, 1]]],
+                                              done[slot[triangles[h, 2]]], low, fr, corners, s_hit, ku, kv)
+                out[p, 0] = c_lo
+                out[p, 1] = c_hi
+                out[p, 2] = r_lo
+                out[p, 3] = r_hi
+
+
+def _runs(counts: np.ndarray, parts: int | None = None) -> np.ndarray:
+    """Split indices 0..len(counts) into `parts` runs (default: 4 per thread) of about equal total count."""
+    starts = np.zeros(len(counts) + 1, np.int64)
+    np.cumsum(counts, out=starts[1:])
+    parts = max(1, min(len(counts), parts or 4 * get_num_threads()))
+    runs = np.searchsorted(starts[:-1], starts[-1] * np.arange(parts + 1, dtype=np.int64) // parts)
+    runs = runs.astype(np.int64)
+    runs[0] = 0
+    runs[-1] = len(counts)
+    return runs
+
+
+@njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+def _cast(starts, tri, all_boxes, suitable, records, low_corners, low_normals, xy, y0, y1, gw, first, runs, bary,
+          texel, front, back, skip_back, hit_tri, hit_bary, hit_dist, hit_kind):
     """Low triangles [runs[k], runs[k + 1]) are one parallel task (a band's triangles are often one run of
     indices: split evenly by index, one thread would get them all)."""
     for k in prange(runs.shape[0] - 1):
         for t in range(runs[k], runs[k + 1]):
-            _cast_low(t, starts, tri, frames, suitable, records, positions, triangles, low_corners, low_normals, xy,
-                      y0, y1, gw, first, bary, texel, front, back, reach, skip_back, hit_tri, hit_bary, hit_dist,
-                      hit_kind)
+            _cast_low(t, starts, tri, all_boxes, suitable, records, low_corners, low_normals, xy, y0, y1, gw, first,
+                      bary, texel, front, back, skip_back, hit_tri, hit_bary, hit_dist, hit_kind)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _cast_low(t, starts, tri, frames, suitable, records, positions, triangles, low_corners, low_normals, xy, y0, y1,
-              gw, first, bary, texel, front, back, reach, skip_back, hit_tri, hit_bary, hit_dist, hit_kind):
+def _cast_low(t, starts, tri, all_boxes, suitable, records, low_corners, low_normals, xy, y0, y1, gw, first, bary,
+              texel, front, back, skip_back, hit_tri, hit_bary, hit_dist, hit_kind):
     tmax = front + back
     tol = 1e-9 * (1.0 + tmax)
     f0 = first[t]
@@ -502,25 +609,9 @@ def _cast_low(t, starts, tri, frames, suitable, records, positions, triangles, l
         if row_ib[r] > row_ia[r]:
             col_lo = min(col_lo, row_ia[r])
             col_hi = max(col_hi, row_ib[r])
-    fr = frames[t]
     nrm = low_normals[t]
-    ua, va = corners[1, 0] - corners[0, 0], corners[1, 1] - corners[0, 1]
-    ub, vb = corners[2, 0] - corners[0, 0], corners[2, 1] - corners[0, 1]
-    # M·B: plane coordinates to sample cells; the norm of each row bounds one axis' stretch
-    ku = math.sqrt((ua * fr[F_B11]) ** 2 + (ua * fr[F_B12] + ub * fr[F_B22]) ** 2) * (1.0 + 1e-9)
-    kv = math.sqrt((va * fr[F_B11]) ** 2 + (va * fr[F_B12] + vb * fr[F_B22]) ** 2) * (1.0 + 1e-9)
-    s_hit = reach / (0.999 * fr[F_CMIN])
     p_a = starts[t]
-    n_pairs = starts[t + 1] - p_a
-    boxes = np.empty((n_pairs, 4), np.int32)
-    hc = np.empty((3, 3))
-    for p in range(n_pairs):
-        _gather(positions, triangles, tri[p_a + p], hc)
-        c_lo, c_hi, r_lo, r_hi = _box(hc, low_corners[t], nrm, fr, corners, s_hit, ku, kv)
-        boxes[p, 0] = c_lo
-        boxes[p, 1] = c_hi
-        boxes[p, 2] = r_lo
-        boxes[p, 3] = r_hi
+    boxes = all_boxes[p_a:starts[t + 1]]
     # blocks of rows, at most _BLOCK samples each (one row at least)
     ra = ja
     f_row = f0
@@ -692,6 +783,8 @@ def cast_footprint(pairs: Pairs, records: np.ndarray, positions: np.ndarray, tri
     low_normals = np.ascontiguousarray(low_normals, np.float32)
     if len(pairs.starts) != len(low_corners) + 1:
         raise ValueError("pairs were made for another low mesh")
+    if not max(front, back) <= pairs.reach:
+        raise ValueError("pairs were made for shorter rays")
     n = len(frags.texel)
     n_low = len(low_corners)
     first = np.zeros(n_low + 1, np.int64)
@@ -703,10 +796,16 @@ def cast_footprint(pairs: Pairs, records: np.ndarray, positions: np.ndarray, tri
     hit_dist = np.zeros(n, np.float32)
     hit_kind = np.empty(n, np.int8)
     xy = texel_coordinates(np.ascontiguousarray(corner_uvs, np.float64), width, height, sub)
-    parts = max(1, min(n_low, 4 * get_num_threads()))
-    runs = np.searchsorted(first[:-1], n * np.arange(parts + 1, dtype=np.int64) // parts).astype(np.int64)
-    runs[-1] = n_low
-    _cast(pairs.starts, pairs.tri, pairs.frames, pairs.suitable, records, positions, triangles, low_corners,
-          low_normals, xy, rows[0] * sub, rows[1] * sub, width * sub, first, runs, frags.bary, frags.texel,
-          float(front), float(back), pairs.reach, bool(ignore_backfaces), hit_tri, hit_bary, hit_dist, hit_kind)
+    key = (width, height, sub)
+    if pairs.boxes_key != key:  # once per bake, not per band
+        pairs.boxes = np.empty((len(pairs.tri), 4), np.int32)
+        tables = min(get_num_threads(), 8)  # a vertex table each: 8 bytes per high vertex
+        _boxes(pairs.starts, pairs.tri, pairs.frames, pairs.suitable, positions, triangles, low_corners, low_normals,
+               xy, pairs.reach, _runs(np.diff(pairs.starts), tables), np.full((tables, len(positions)), -1, np.int32),
+               np.empty((tables, len(positions)), np.int32), pairs.boxes)
+        pairs.boxes_key = key
+    runs = _runs(np.diff(first))
+    _cast(pairs.starts, pairs.tri, pairs.boxes, pairs.suitable, records, low_corners, low_normals, xy, rows[0] * sub,
+          rows[1] * sub, width * sub, first, runs, frags.bary, frags.texel, float(front), float(back),
+          bool(ignore_backfaces), hit_tri, hit_bary, hit_dist, hit_kind)
     return hit_tri, hit_bary, hit_dist, hit_kind

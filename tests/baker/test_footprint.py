@@ -156,3 +156,26 @@ def test_bad_input_is_refused(sphere_pair):
     with pytest.raises(ValueError, match="records"):
         cast_footprint(pairs, np.zeros((3, 12)), high.positions, high.triangles, frags, lc, ln, low.corner_uvs,
                        16, 16, 1, (0, 16), 0.1, 0.1)
+
+
+def test_high_triangles_that_span_many_low_ones():
+    """Two large high triangles over a grid of small low ones: each meets hundreds of prisms (the pairing
+    table holds eight per high triangle and finds the rest again)."""
+    n = 16
+    g = np.linspace(0, 1, n + 1)
+    gx, gy = np.meshgrid(g, g)
+    pos = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+    faces = []
+    for j in range(n):
+        for i in range(n):
+            a = j * (n + 1) + i
+            faces += [[a, a + 1, a + n + 2], [a, a + n + 2, a + n + 1]]
+    faces = np.array(faces, np.int32)
+    low = Mesh(pos, faces, np.tile(np.float32([0, 0, 1]), (len(faces), 3, 1)), pos[faces][..., :2].copy())
+    big = np.array([[-0.1, -0.1, 0.01], [1.1, -0.1, 0.03], [1.1, 1.1, 0.02], [-0.1, 1.1, 0.0]])
+    high = Mesh(big, np.array([[0, 1, 2], [0, 2, 3]], np.int32), smooth_normals(big, np.array([[0, 1, 2], [0, 2, 3]])))
+    frags, pairs, by_footprint, walked = both(low, high, 128, 1, 0.05, 0.05)
+    assert len(pairs) > 2 * 100
+    for a, b in zip(by_footprint, walked):
+        np.testing.assert_array_equal(a, b)
+    assert (by_footprint[3] == 1).all()
