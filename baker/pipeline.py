@@ -32,6 +32,7 @@ FRESH_FRAGMENTS_PER_BAND = 1 << 20
 _heap_kept = False
 MAX_BUFFER_BYTES_PER_BAND = 256 << 20  # the band's accumulation buffer and coverage
 MAX_BAND_BYTES = 448 << 20  # all of one band: fragments, hits, values, buffer and the band's resolved images
+FOOTPRINT_SAMPLES_PER_TRIANGLE = 128  # above this many samples per high triangle, the walk casts (see bake)
 CHUNK = 1 << 20  # fragments per kernel call: the grain of progress reports and cancel checks
 FLAT_TANGENT = (0.5, 0.5, 1.0)  # empty texels of a tangent-space map, as Blender writes them
 EXTENSIONS = {"png8": "png", "png16": "png", "exr": "exr"}
@@ -197,11 +198,15 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
     low_corners = np.ascontiguousarray(low.corner_positions(), np.float64)
     low_normals = np.ascontiguousarray(low.corner_normals, np.float32)
     high_normals = np.ascontiguousarray(high.corner_normals, np.float32)
-    # The outside-in cast without a cage runs by footprint (baker.footprint): the same hits, a third of the
-    # walk's time on the 1.3M-triangle sphere, and no voxel grid unless a map's secondary rays, the nearest-hit
-    # fallback or a low triangle the footprint cannot take need one.
+    # The outside-in cast without a cage runs by footprint (baker.footprint) where high triangles are small
+    # against the samples: the same hits as the walk, in half its time or less at up to 49 samples per high
+    # triangle (the spheres, measured), and no voxel grid unless a map's secondary rays or a low triangle the
+    # footprint cannot take need one. Where each high triangle covers hundreds of samples (Spot: 430 at
+    # 2048²), a triangle's box holds many samples its rays miss and the walk is 10 to 20% faster.
     by_footprint = (settings.rays == "outside-in" and cage is None and settings.cage_offset is None
-                    and settings.fallback != "nearest" and settings.match != "name")
+                    and settings.fallback != "nearest" and settings.match != "name"
+                    and _fragments_estimate(low.corner_uvs, width, height, sub)
+                    <= FOOTPRINT_SAMPLES_PER_TRIANGLE * max(high.triangle_count, 1))
     pairs = records = None
     if by_footprint:
         from .footprint import pair_triangles
