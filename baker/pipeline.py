@@ -200,11 +200,12 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
     high_normals = np.ascontiguousarray(high.corner_normals, np.float32)
     # The outside-in cast without a cage runs by footprint (baker.footprint) where high triangles are small
     # against the samples: the same hits as the walk, in half its time or less at up to 49 samples per high
-    # triangle (the spheres, measured), and no voxel grid unless a map's secondary rays or a low triangle the
-    # footprint cannot take need one. Where each high triangle covers hundreds of samples (Spot: 430 at
-    # 2048²), a triangle's box holds many samples its rays miss and the walk is 10 to 20% faster.
+    # triangle (the spheres, measured), and no voxel grid unless a low triangle the footprint cannot take
+    # needs one. Where each high triangle covers hundreds of samples (Spot: 430 at 2048²), a triangle's box
+    # holds many samples its rays miss and the walk is 10 to 20% faster. Bakes whose maps need the grid anyway
+    # (secondary rays, hit geometry) keep the walk: the footprint's records and pairs would sit beside the grid.
     by_footprint = (settings.rays == "outside-in" and cage is None and settings.cage_offset is None
-                    and settings.fallback != "nearest" and settings.match != "name"
+                    and settings.fallback != "nearest" and settings.match != "name" and not aux
                     and _fragments_estimate(low.corner_uvs, width, height, sub)
                     <= FOOTPRINT_SAMPLES_PER_TRIANGLE * max(high.triangle_count, 1))
     pairs = records = None
@@ -219,7 +220,7 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
             else:
                 records = build_records(high.corner_positions())
             pairs = pair_triangles(low_corners, low_normals, high.positions, high.triangles, front, back)
-    needs_grid = not by_footprint or bool(aux) or not pairs.suitable.all()
+    needs_grid = not by_footprint or not pairs.suitable.all()
     plan = group_grids = None
     if needs_grid:
         report_progress("voxelize", 0.0)
