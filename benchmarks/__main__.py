@@ -305,8 +305,8 @@ def main(argv=None) -> int:
         last = json.loads(previous[-1].read_text())
         old = {r["case"]: r for r in last["rows"]}
         if last.get("cpu") != cpu:
-            print(f"the last results ({previous[-1].name}) came from another CPU "
-                  f"({last.get('cpu', 'not recorded')}): compare ratios against Blender, not times")
+            which = f"came from another CPU ({last['cpu']})" if "cpu" in last else "do not name their CPU"
+            print(f"the last results ({previous[-1].name}) {which}: compare ratios against Blender, not times")
         for r in rows:
             if r["case"] in old:
                 print(f"{r['case']:<20} {old[r['case']]['median_s']:.3f} s → {r['median_s']:.3f} s "
