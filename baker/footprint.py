@@ -420,14 +420,8 @@ def _project(x, y, z, low, nrm, fr):
     b1 = fr[F_G1] * wx + fr[F_G1 + 1] * wy + fr[F_G1 + 2] * wz
     b2 = fr[F_G2] * wx + fr[F_G2 + 1] * wy + fr[F_G2 + 2] * wz
     step = 0.0
-    s = 0.0
-    c = 1.0
-    mx = my = mz = 0.0
     for _ in range(_ITERATIONS):
-        b0 = 1.0 - b1 - b2
-        mx = b0 * nrm[0, 0] + b1 * nrm[1, 0] + b2 * nrm[2, 0]
-        my = b0 * nrm[0, 1] + b1 * nrm[1, 1] + b2 * nrm[2, 1]
-        mz = b0 * nrm[0, 2] + b1 * nrm[1, 2] + b2 * nrm[2, 2]
+        mx, my, mz = _interpolate(nrm, 1.0 - b1 - b2, b1, b2)
         c = nx * mx + ny * my + nz * mz
         if not (c > 0.0):
             return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False
@@ -438,10 +432,7 @@ def _project(x, y, z, low, nrm, fr):
         d1, d2 = n1 - b1, n2 - b2
         step = _plane_length(low, d1, d2)
         b1, b2 = n1, n2
-    b0 = 1.0 - b1 - b2
-    mx = b0 * nrm[0, 0] + b1 * nrm[1, 0] + b2 * nrm[2, 0]
-    my = b0 * nrm[0, 1] + b1 * nrm[1, 1] + b2 * nrm[2, 1]
-    mz = b0 * nrm[0, 2] + b1 * nrm[1, 2] + b2 * nrm[2, 2]
+    mx, my, mz = _interpolate(nrm, 1.0 - b1 - b2, b1, b2)
     c = nx * mx + ny * my + nz * mz
     if not (c > 0.0):
         return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False
