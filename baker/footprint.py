@@ -1,10 +1,19 @@
 """Stage 4, second backend: the outside-in cast by footprint, a z-buffer over each low triangle's samples.
 
 The walk (`raycast`) tests every triangle of every voxel that a ray crosses: 19 per ray on the 1.3M-triangle
-sphere, one of them hit. Here each high triangle H is tested only against the samples whose rays can reach it:
-H's corners are projected along the ray field of a low triangle L onto L's sample grid, and the samples in the
-bounding box of those projections, grown by a proven margin, get the walk's own exact test. On that sphere this
-is 4 tests per sample, and no voxel grid is built at all.
+sphere, one of them hit. Here each high triangle H is tested only against the samples whose rays can reach it,
+a region of L's sample grid found two ways, each proven to hold every such sample:
+
+- H's corners projected along the ray field of a low triangle L onto L's sample grid, grown by a margin (below).
+  Tight where L's normals turn slowly against the rays' length: the spheres.
+- H's corners dropped straight onto L's plane and moved back along the rays' lean (`_box`). Tight for a high
+  triangle near the plane, and bounded for one far off it, where the margin fails: Spot, whose rays of 0.06
+  reach its legs and ears from low triangles 0.1 across whose normals turn 20° and more.
+
+The samples in both regions' boxes, row by row within the smaller region (`_span`), get the walk's own exact
+test: 3.3 tests per sample on the sphere at 2048², 1.9 on Spot at 2048² with 16 samples (36.7 with the
+projection's box alone). A sample whose ray has hit the surface above a high triangle that lies wholly below
+L's plane skips that triangle. No voxel grid is built at all.
 
 Same rays, same test, same rule: each sample's ray is set up by the walk's operations, tested with the walk's
 arithmetic over the union of its voxel spans, [−tol, front + back + tol], and the smallest t wins, the lowest
@@ -25,7 +34,13 @@ involved, τ = max ‖G·N(b_j)‖ and c = min n·N(b_j):
     |Δ| ≤ κρ / (1 − κ),   κ = f·S·(τ/c + g)   (when κ < 1)
 
 so every sample whose ray hits H lies within that distance of the triangle (b_j). For the sphere's triangles it
-is about a quarter of a sample. Where κ ≥ ½, or a projection fails, the pair is tested against all of L's samples.
+is about a quarter of a sample. S is bounded by H's corner heights over L's plane (clipped to the reach) over
+c: the hit point lies on H. Where κ ≥ ½, or a projection fails, only the second region holds.
+
+The second region. A ray from P(b) meets height h over L's plane at the foot P(b) + h·τ(b), τ = N's part in
+the plane over n·N. Both parts are affine in b, so τ(b) runs over the triangle of the corners' τ_i as b runs
+over L (a projective image of L); the hit point's foot lies in the triangle of H's corners' feet and its height
+between theirs. So every sample that hits H starts in that triangle of feet moved back by −h·τ for such h and τ.
 
 A low triangle whose corner normals do not all lie within 87° of its own normal, or without area in 3D, is not
 cast here (`kind` −1): the pipeline casts its samples with the walk.
@@ -68,6 +83,7 @@ class Pairs:
     tri: np.ndarray  # (P,) int32
     reach: float
     boxes: np.ndarray | None = None  # (P, 4) int32 sample cells of each pair (`_box`), for boxes_key's grid
+    shapes: np.ndarray | None = None  # (P, 9) float32 the region within each box, H's top (`_keep_shape`)
     boxes_key: tuple | None = None
 
     def __len__(self) -> int:
@@ -85,8 +101,9 @@ def _high(positions, triangles):
 
 
 def pair_triangles(low_corners: np.ndarray, low_normals: np.ndarray, positions: np.ndarray,
-                   triangles: np.ndarray, front: float, back: float) -> Pairs:
-    """The (low, high) triangle pairs of a bake and each low triangle's frame.
+                   triangles: np.ndarray, front: float, back: float, max_pairs: int | None = None) -> Pairs | None:
+    """The (low, high) triangle pairs of a bake and each low triangle's frame, or None where there would be
+    more than max_pairs of them (rays long against the meshes pair every high triangle with many low ones).
 
     low_corners (L, 3, 3) float64 and low_normals (L, 3, 3) float32, as the cast reads them; the high mesh as
     positions (V, 3) and triangles (T, 3)."""
@@ -128,6 +145,8 @@ def pair_triangles(low_corners: np.ndarray, low_normals: np.ndarray, positions: 
                cell_low, reach, everyone, everyone * _CAP, _CAP, found, total, True)
     h_starts = np.zeros(n_high + 1, np.int64)
     np.cumsum(total, out=h_starts[1:])
+    if max_pairs is not None and h_starts[-1] > max_pairs:
+        return None
     ragged = np.empty(int(h_starts[-1]), np.int32)
     _copy_found(found, total, h_starts, ragged)
     more = np.flatnonzero(total > _CAP)
@@ -408,6 +427,14 @@ def _plane_length(low, d1, d2):
     return math.sqrt(dx * dx + dy * dy + dz * dz)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _foot(x, y, z, low, fr):
+    """Barycentrics of the foot of (x, y, z) in low triangle `low`'s plane, and its height over the plane."""
+    wx, wy, wz = x - low[0, 0], y - low[0, 1], z - low[0, 2]
+    return (fr[F_G1] * wx + fr[F_G1 + 1] * wy + fr[F_G1 + 2] * wz, fr[F_G2] * wx + fr[F_G2 + 1] * wy + fr[F_G2 + 2] * wz,
+            fr[F_N] * wx + fr[F_N + 1] * wy + fr[F_N + 2] * wz)
+
+
 @njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _project(x, y, z, low, nrm, fr):
     """Barycentrics b of the ray of low triangle `low` (3, 3) through (x, y, z): P(b) + s·N(b) = (x, y, z).
@@ -453,49 +480,147 @@ _FAR = 1 << 30  # a box without bounds
 
 
 @njit(cache=True, nogil=True, inline="always", error_model="numpy")
-def _box(pa, pb, pc, low, fr, corners, s_hit, ku, kv):
+def _box(pa, pb, pc, low, fr, corners, reach, inv_c, ku, kv, lean, shape):
     """The sample cells [c_lo, c_hi] × [r_lo, r_hi] in which the ray of any sample of L that hits a high
-    triangle starts, from its corners' projections pa, pb, pc (rows of `_project`'s results): their box grown
-    by the margin (module docstring), or every cell where the margin does not hold. ku, kv: sample cells per
-    unit length in L's plane along the grid's two axes (the norms of the rows of M·B)."""
+    triangle starts, from its corners' rows of `_boxes` (`_project`'s results, then `_foot`'s). Two regions
+    hold every such sample, each a triangle in sample cells grown by (gu, gv); the box is that of both:
+    - the projections along L's rays, grown by the margin (module docstring), where the margin holds;
+    - the corners' feet in L's plane, moved back along the rays' lean: a ray from P(b) meets height h at the
+      foot P(b) + h·τ(b), τ = N's part in the plane over n·N. As b runs over L, τ(b) runs over the triangle
+      of the corners' τ_i (a projective image of L), and h over the corners' heights, clipped to the reach;
+      lean (3, 2) holds the τ_i in sample cells.
+    The smaller region's triangle and growth go to shape[:8], for `_span`, and H's top to shape[8]: the
+    largest height over L's plane of any point that can be hit, or inf where it is above the plane. ku, kv:
+    sample cells per unit length in L's plane along the grid's two axes (the norms of the rows of M·B); inv_c: a
+    little more than 1 / c_min."""
     u0, v0 = corners[0, 0], corners[0, 1]
     ua, va = corners[1, 0] - u0, corners[1, 1] - v0
     ub, vb = corners[2, 0] - u0, corners[2, 1] - v0
+    # rounding: samples find their cell from their barycentrics by the same formula, in float64
+    fuzz = 1e-6 * (1.0 + abs(ua) + abs(ub) + abs(va) + abs(vb))
+    # heights of the points that can be hit: hits up to _BARY_EPS outside H lie a hair beyond its corners'
+    h_big = max(abs(pa[9]), abs(pb[9]), abs(pc[9]))
+    h_slack = 1e-8 * (h_big + reach) + 1e-300
+    h_reach = reach * (1.0 + 1e-6) + h_slack
+    top = max(pa[9], pb[9], pc[9]) + h_slack
+    bottom = min(pa[9], pb[9], pc[9]) - h_slack
+    shape[8] = top if top < 0.0 else math.inf
+    h_lo, h_hi = max(bottom, -h_reach), min(top, h_reach)
+    h_max = max(abs(h_lo), abs(h_hi))
+    # the start of a ray lies at the foot minus h·τ: its offset within [lu, hu] × [lv, hv]
+    lu = lv = math.inf
+    hu = hv = -math.inf
+    big = 0.0
+    for i in range(3):
+        for hh in (h_lo, h_hi):
+            lu = min(lu, -hh * lean[i, 0])
+            hu = max(hu, -hh * lean[i, 0])
+            lv = min(lv, -hh * lean[i, 1])
+            hv = max(hv, -hh * lean[i, 1])
+        big = max(big, abs(lean[i, 0]), abs(lean[i, 1]))
+    # samples up to _B_TOL outside L: τ a little outside the triangle of the τ_i
+    lean_slack = 1e-4 * big * h_max
+    mu, mv = 0.5 * (lu + hu), 0.5 * (lv + hv)
+    for j, q in enumerate((pa, pb, pc)):
+        shape[2 * j] = u0 + q[7] * ua + q[8] * ub + mu
+        shape[2 * j + 1] = v0 + q[7] * va + q[8] * vb + mv
+    ulo, uhi = min(shape[0], shape[2], shape[4]), max(shape[0], shape[2], shape[4])
+    vlo, vhi = min(shape[1], shape[3], shape[5]), max(shape[1], shape[3], shape[5])
+    # and a hair beyond H's feet
+    slack = fuzz + lean_slack + 1e-8 * (uhi - ulo + vhi - vlo)
+    shape[6] = 0.5 * (hu - lu) + slack
+    shape[7] = 0.5 * (hv - lv) + slack
+    ulo, uhi, vlo, vhi = ulo - shape[6], uhi + shape[6], vlo - shape[7], vhi + shape[7]
+    if not (h_lo <= h_hi):
+        return 0, -1, 0, -1  # H lies beyond the reach of every ray
+    if not (ulo <= uhi and vlo <= vhi):  # not finite
+        ulo, uhi, vlo, vhi = -_FAR, _FAR, -_FAR, _FAR
+        shape[6] = math.inf
     a1, a2, sa, ca, ta, ea, oka = pa[0], pa[1], pa[2], pa[3], pa[4], pa[5], pa[6] > 0.0
     b1, b2, sb, cb, tb, eb, okb = pb[0], pb[1], pb[2], pb[3], pb[4], pb[5], pb[6] > 0.0
     c1, c2, sc, cc, tc, ec, okc = pc[0], pc[1], pc[2], pc[3], pc[4], pc[5], pc[6] > 0.0
-    if not (oka and okb and okc):
-        return -_FAR, _FAR, -_FAR, _FAR
-    s_max = max(s_hit, abs(sa), abs(sb), abs(sc))
-    kappa = s_max * (fr[F_GF] + max(ta, tb, tc) * fr[F_NF] / min(ca, cb, cc))
-    if not (kappa < _KAPPA_MAX):
-        return -_FAR, _FAR, -_FAR, _FAR
-    err = max(ea, eb, ec)
-    ulo = min(a1 * ua + a2 * ub, b1 * ua + b2 * ub, c1 * ua + c2 * ub) + u0
-    uhi = max(a1 * ua + a2 * ub, b1 * ua + b2 * ub, c1 * ua + c2 * ub) + u0
-    vlo = min(a1 * va + a2 * vb, b1 * va + b2 * vb, c1 * va + c2 * vb) + v0
-    vhi = max(a1 * va + a2 * vb, b1 * va + b2 * vb, c1 * va + c2 * vb) + v0
-    # the projections' diameter in L's plane, in lengths
-    rho = max(_plane_length(low, a1 - b1, a2 - b2), _plane_length(low, b1 - c1, b2 - c2),
-              _plane_length(low, c1 - a1, c2 - a2))
-    rho += 2.0 * err
-    reach_off = kappa * rho / (1.0 - kappa) + err  # in lengths, in the plane
-    # and rounding: samples find their cell from their barycentrics by the same formula, in float64
-    fuzz = 1e-6 * (1.0 + abs(ua) + abs(ub) + abs(va) + abs(vb))
-    ulo -= ku * reach_off + fuzz
-    uhi += ku * reach_off + fuzz
-    vlo -= kv * reach_off + fuzz
-    vhi += kv * reach_off + fuzz
+    # the hit point's |s| is its height over c_min, the height bounded as above
+    s_max = max(h_max * inv_c, abs(sa), abs(sb), abs(sc))
+    kappa = s_max * (fr[F_GF] + max(ta, tb, tc) * fr[F_NF] / min(ca, cb, cc)) if oka and okb and okc else 1.0
+    if kappa < _KAPPA_MAX:
+        err = max(ea, eb, ec)
+        # the projections' diameter in L's plane, in lengths
+        rho = max(_plane_length(low, a1 - b1, a2 - b2), _plane_length(low, b1 - c1, b2 - c2),
+                  _plane_length(low, c1 - a1, c2 - a2))
+        rho += 2.0 * err
+        reach_off = kappa * rho / (1.0 - kappa) + err  # in lengths, in the plane
+        gu, gv = ku * reach_off + fuzz, kv * reach_off + fuzz
+        xa, ya = u0 + a1 * ua + a2 * ub, v0 + a1 * va + a2 * vb
+        xb, yb = u0 + b1 * ua + b2 * ub, v0 + b1 * va + b2 * vb
+        xc, yc = u0 + c1 * ua + c2 * ub, v0 + c1 * va + c2 * vb
+        pulo, puhi = min(xa, xb, xc) - gu, max(xa, xb, xc) + gu
+        pvlo, pvhi = min(ya, yb, yc) - gv, max(ya, yb, yc) + gv
+        if pulo <= puhi and pvlo <= pvhi:
+            if (puhi - pulo) * (pvhi - pvlo) < (uhi - ulo) * (vhi - vlo):
+                shape[0], shape[1], shape[2], shape[3], shape[4], shape[5] = xa, ya, xb, yb, xc, yc
+                shape[6], shape[7] = gu, gv
+            ulo, uhi, vlo, vhi = max(ulo, pulo), min(uhi, puhi), max(vlo, pvlo), min(vhi, pvhi)
     if not (ulo <= uhi and vlo <= vhi):
-        return -_FAR, _FAR, -_FAR, _FAR
+        return 0, -1, 0, -1  # no sample's ray meets H
     return (int(math.floor(max(ulo, -_FAR))), int(math.floor(min(uhi, _FAR))),
             int(math.floor(max(vlo, -_FAR))), int(math.floor(min(vhi, _FAR))))
 
 
+_SHAPE_FAR = 1e6  # shapes reaching farther than this many cells from their box are not kept (float32)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _keep_shape(shape, c_lo, r_lo, out):
+    """shape (`_box`) relative to its box's corner, in float32, grown to cover the rounding; a growth of inf
+    where it would not fit (`_span` then gives whole rows)."""
+    big = 0.0
+    for j in range(3):
+        big = max(big, abs(shape[2 * j] - c_lo), abs(shape[2 * j + 1] - r_lo))
+    out[8] = np.float32(shape[8] * (1.0 - 1e-6))  # H's top, below the plane: rounded up
+    if not (big < _SHAPE_FAR and shape[6] < _SHAPE_FAR and shape[7] < _SHAPE_FAR):
+        out[6] = np.float32(math.inf)
+        return
+    for j in range(3):
+        out[2 * j] = np.float32(shape[2 * j] - c_lo)
+        out[2 * j + 1] = np.float32(shape[2 * j + 1] - r_lo)
+    rounding = 1e-3 + 1e-6 * big
+    out[6] = np.float32(shape[6] + rounding)
+    out[7] = np.float32(shape[7] + rounding)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _span(shape, y):
+    """The columns (relative to the box) of shape's cells in row y (relative): its triangle's extent over
+    the rows [y − gv, y + 1 + gv], grown by gu. Returns (first, last), last < first if none."""
+    gu = np.float64(shape[6])
+    if not (gu < math.inf):
+        return -(1 << 30), 1 << 30
+    ya = y - np.float64(shape[7])
+    yb = y + 1.0 + np.float64(shape[7])
+    lo = math.inf
+    hi = -math.inf
+    for j in range(3):
+        px, py = np.float64(shape[2 * j]), np.float64(shape[2 * j + 1])
+        if py >= ya and py <= yb:
+            lo = min(lo, px)
+            hi = max(hi, px)
+        k = (j + 1) % 3
+        qx, qy = np.float64(shape[2 * k]), np.float64(shape[2 * k + 1])
+        if py != qy:
+            for yy in (ya, yb):
+                if (yy >= min(py, qy)) and (yy <= max(py, qy)):
+                    x = px + (yy - py) * (qx - px) / (qy - py)
+                    lo = min(lo, x)
+                    hi = max(hi, x)
+    if not (lo <= hi):
+        return 0, -1
+    return int(math.floor(lo - gu)), int(math.floor(hi + gu))
+
+
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
 def _boxes(starts, tri, frames, suitable, positions, triangles, low_corners, low_normals, xy, reach, runs, stamps,
-           slots, out):
-    """Every pair's box (`_box`); low triangles [runs[k], runs[k + 1]) are one parallel task."""
+           slots, out, shapes):
+    """Every pair's box and shape (`_box`, `_keep_shape`); low triangles [runs[k], runs[k + 1]) are one parallel task."""
     for k in prange(runs.shape[0] - 1):
         # each high vertex is projected once per low triangle, not once per triangle that has it (six); one
         # vertex table per run
@@ -511,10 +636,21 @@ def _boxes(starts, tri, frames, suitable, positions, triangles, low_corners, low
             # M·B: plane coordinates to sample cells; the norm of each row bounds one axis' stretch
             ku = math.sqrt((ua * fr[F_B11]) ** 2 + (ua * fr[F_B12] + ub * fr[F_B22]) ** 2) * (1.0 + 1e-9)
             kv = math.sqrt((va * fr[F_B11]) ** 2 + (va * fr[F_B12] + vb * fr[F_B22]) ** 2) * (1.0 + 1e-9)
-            s_hit = reach / (0.999 * fr[F_CMIN])
+            inv_c = 1.0 / (0.999 * fr[F_CMIN])
             nrm = low_normals[t]
             low = low_corners[t]
-            done = np.empty((3 * (starts[t + 1] - starts[t]), 7))
+            done = np.empty((3 * (starts[t + 1] - starts[t]), 10))
+            shape = np.empty(9)
+            lean = np.empty((3, 2))
+            for i in range(3):  # τ_i = (N_i − c_i·n) / c_i, in sample cells
+                c_i = fr[F_N] * nrm[i, 0] + fr[F_N + 1] * nrm[i, 1] + fr[F_N + 2] * nrm[i, 2]
+                tx = (nrm[i, 0] - c_i * fr[F_N]) / c_i
+                ty = (nrm[i, 1] - c_i * fr[F_N + 1]) / c_i
+                tz = (nrm[i, 2] - c_i * fr[F_N + 2]) / c_i
+                d1 = fr[F_G1] * tx + fr[F_G1 + 1] * ty + fr[F_G1 + 2] * tz
+                d2 = fr[F_G2] * tx + fr[F_G2 + 1] * ty + fr[F_G2 + 2] * tz
+                lean[i, 0] = d1 * ua + d2 * ub
+                lean[i, 1] = d1 * va + d2 * vb
             n_done = 0
             for p in range(starts[t], starts[t + 1]):
                 for j in range(3):
@@ -527,14 +663,17 @@ def _boxes(starts, tri, frames, suitable, positions, triangles, low_corners, low
                         row = done[n_done]
                         row[0], row[1], row[2], row[3], row[4], row[5] = q1, q2, sv, cv, tv, ev
                         row[6] = 1.0 if ok else 0.0
+                        row[7], row[8], row[9] = _foot(positions[v, 0], positions[v, 1], positions[v, 2], low, fr)
                         n_done += 1
                 h = tri[p]
                 c_lo, c_hi, r_lo, r_hi = _box(done[slot[triangles[h, 0]]], done[slot[triangles[h, 1]]],
-                                              done[slot[triangles[h, 2]]], low, fr, corners, s_hit, ku, kv)
+                                              done[slot[triangles[h, 2]]], low, fr, corners, reach, inv_c, ku, kv,
+                                              lean, shape)
                 out[p, 0] = c_lo
                 out[p, 1] = c_hi
                 out[p, 2] = r_lo
                 out[p, 3] = r_hi
+                _keep_shape(shape, c_lo, r_lo, shapes[p])
 
 
 def _runs(counts: np.ndarray, parts: int | None = None) -> np.ndarray:
@@ -550,18 +689,18 @@ def _runs(counts: np.ndarray, parts: int | None = None) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
-def _cast(starts, tri, all_boxes, suitable, records, low_corners, low_normals, xy, y0, y1, gw, first, runs, bary,
+def _cast(starts, tri, all_boxes, all_shapes, suitable, records, low_corners, low_normals, xy, y0, y1, gw, first, runs, bary,
           texel, front, back, skip_back, hit_tri, hit_bary, hit_dist, hit_kind):
     """Low triangles [runs[k], runs[k + 1]) are one parallel task (a band's triangles are often one run of
     indices: split evenly by index, one thread would get them all)."""
     for k in prange(runs.shape[0] - 1):
         for t in range(runs[k], runs[k + 1]):
-            _cast_low(t, starts, tri, all_boxes, suitable, records, low_corners, low_normals, xy, y0, y1, gw, first,
+            _cast_low(t, starts, tri, all_boxes, all_shapes, suitable, records, low_corners, low_normals, xy, y0, y1, gw, first,
                       bary, texel, front, back, skip_back, hit_tri, hit_bary, hit_dist, hit_kind)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _cast_low(t, starts, tri, all_boxes, suitable, records, low_corners, low_normals, xy, y0, y1, gw, first, bary,
+def _cast_low(t, starts, tri, all_boxes, all_shapes, suitable, records, low_corners, low_normals, xy, y0, y1, gw, first, bary,
               texel, front, back, skip_back, hit_tri, hit_bary, hit_dist, hit_kind):
     tmax = front + back
     tol = 1e-9 * (1.0 + tmax)
@@ -603,6 +742,7 @@ def _cast_low(t, starts, tri, all_boxes, suitable, records, low_corners, low_nor
     nrm = low_normals[t]
     p_a = starts[t]
     boxes = all_boxes[p_a:starts[t + 1]]
+    shapes = all_shapes[p_a:starts[t + 1]]
     # blocks of rows, at most _BLOCK samples each (one row at least)
     ra = ja
     f_row = f0
@@ -612,7 +752,7 @@ def _cast_low(t, starts, tri, all_boxes, suitable, records, low_corners, low_nor
         while rb < jb and (rb == ra or held + row_ib[rb - ja] - row_ia[rb - ja] <= _BLOCK):
             held += max(row_ib[rb - ja] - row_ia[rb - ja], 0)
             rb += 1
-        _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, p_a, tri, records, low_corners[t], nrm,
+        _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri, records, low_corners[t], nrm,
                     corners, bary, texel, front, tmax, tol, skip_back, hit_tri, hit_bary, hit_dist, hit_kind)
         f_row += held
         ra = rb
@@ -655,7 +795,7 @@ def _test(records, h, ray, r, tmax, tol, skip_back):
 
 
 @njit(cache=True, nogil=True, inline="always", error_model="numpy")
-def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, p_a, tri, records, low_pos, nrm, corners, bary,
+def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri, records, low_pos, nrm, corners, bary,
                 texel, front, tmax, tol, skip_back, hit_tri, hit_bary, hit_dist, hit_kind):
     """Rows [ra, rb) of one low triangle: its fragments f_row .. f_row + held − 1.
 
@@ -720,6 +860,9 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, p_a, tri, record
         else:
             strays[n_strays] = r
             n_strays += 1
+    # A ray that has hit the surface above a high triangle wholly below L's plane cannot reach it (t ≥ front −
+    # top) and skips the test. (Testing those triangles last measured no faster, and changes which of two
+    # triangles that share an edge wins a tie.)
     for p in range(boxes.shape[0]):
         r_lo = max(boxes[p, 2], ra)
         r_hi = min(boxes[p, 3], rb - 1)
@@ -728,10 +871,12 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, p_a, tri, record
         if r_lo > r_hi or c_lo > c_hi:
             continue
         h = tri[p_a + p]
+        t_least = front - np.float64(shapes[p, 8])  # −inf where H's top is above the plane
         for j in range(r_lo, r_hi + 1):
-            for i in range(c_lo, c_hi + 1):
+            ia, ib = _span(shapes[p], j - boxes[p, 2])
+            for i in range(max(c_lo, boxes[p, 0] + ia), min(c_hi, boxes[p, 0] + ib) + 1):
                 r = slot[(j - ra) * width + (i - b_lo)]
-                if r < 0:
+                if r < 0 or ray[r, 6] < t_least:
                     continue
                 hit, t_hit, h1, h2 = _test(records, h, ray, r, tmax, tol, skip_back)
                 if hit:
@@ -790,13 +935,14 @@ def cast_footprint(pairs: Pairs, records: np.ndarray, positions: np.ndarray, tri
     key = (width, height, sub)
     if pairs.boxes_key != key:  # once per bake, not per band
         pairs.boxes = np.empty((len(pairs.tri), 4), np.int32)
+        pairs.shapes = np.empty((len(pairs.tri), 9), np.float32)
         tables = min(get_num_threads(), 8)  # a vertex table each: 8 bytes per high vertex
         _boxes(pairs.starts, pairs.tri, pairs.frames, pairs.suitable, positions, triangles, low_corners, low_normals,
                xy, pairs.reach, _runs(np.diff(pairs.starts), tables), np.full((tables, len(positions)), -1, np.int32),
-               np.empty((tables, len(positions)), np.int32), pairs.boxes)
+               np.empty((tables, len(positions)), np.int32), pairs.boxes, pairs.shapes)
         pairs.boxes_key = key
     runs = _runs(np.diff(first))
-    _cast(pairs.starts, pairs.tri, pairs.boxes, pairs.suitable, records, low_corners, low_normals, xy, rows[0] * sub,
+    _cast(pairs.starts, pairs.tri, pairs.boxes, pairs.shapes, pairs.suitable, records, low_corners, low_normals, xy, rows[0] * sub,
           rows[1] * sub, width * sub, first, runs, frags.bary, frags.texel, float(front), float(back),
           bool(ignore_backfaces), hit_tri, hit_bary, hit_dist, hit_kind)
     return hit_tri, hit_bary, hit_dist, hit_kind

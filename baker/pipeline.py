@@ -32,7 +32,9 @@ FRESH_FRAGMENTS_PER_BAND = 1 << 20
 _heap_kept = False
 MAX_BUFFER_BYTES_PER_BAND = 256 << 20  # the band's accumulation buffer and coverage
 MAX_BAND_BYTES = 448 << 20  # all of one band: fragments, hits, values, buffer and the band's resolved images
-FOOTPRINT_SAMPLES_PER_TRIANGLE = 128  # above this many samples per high triangle, the walk casts (see bake)
+# The footprint's pairs cost about 60 bytes each while it casts; past this many the walk casts (see bake)
+FOOTPRINT_PAIRS_PER_TRIANGLE = 2
+FOOTPRINT_PAIRS_MIN = 1 << 21
 CHUNK = 1 << 20  # fragments per kernel call: the grain of progress reports and cancel checks
 FLAT_TANGENT = (0.5, 0.5, 1.0)  # empty texels of a tangent-space map, as Blender writes them
 EXTENSIONS = {"png8": "png", "png16": "png", "exr": "exr"}
@@ -198,16 +200,13 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
     low_corners = np.ascontiguousarray(low.corner_positions(), np.float64)
     low_normals = np.ascontiguousarray(low.corner_normals, np.float32)
     high_normals = np.ascontiguousarray(high.corner_normals, np.float32)
-    # The outside-in cast without a cage runs by footprint (baker.footprint) where high triangles are small
-    # against the samples: the same hits as the walk, in half its time or less at up to 49 samples per high
-    # triangle (the spheres, measured), and no voxel grid unless a low triangle the footprint cannot take
-    # needs one. Where each high triangle covers hundreds of samples (Spot: 430 at 2048²), a triangle's box
-    # holds many samples its rays miss and the walk is 10 to 20% faster. Bakes whose maps need the grid anyway
+    # The outside-in cast without a cage runs by footprint (baker.footprint): the same hits as the walk, in
+    # half its time or less (Spot and the spheres, 1 and 16 samples, measured), and no voxel grid unless a low
+    # triangle the footprint cannot take needs one. Rays long against the meshes would pair each high triangle
+    # with many low ones; past a cap on the pairs the walk casts. Bakes whose maps need the grid anyway
     # (secondary rays, hit geometry) keep the walk: the footprint's records and pairs would sit beside the grid.
     by_footprint = (settings.rays == "outside-in" and cage is None and settings.cage_offset is None
-                    and settings.fallback != "nearest" and settings.match != "name" and not aux
-                    and _fragments_estimate(low.corner_uvs, width, height, sub)
-                    <= FOOTPRINT_SAMPLES_PER_TRIANGLE * max(high.triangle_count, 1))
+                    and settings.fallback != "nearest" and settings.match != "name" and not aux)
     pairs = records = None
     if by_footprint:
         from .footprint import pair_triangles
@@ -215,12 +214,11 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
 
         report_progress("pair", 0.0)
         with prof.stage("PairTriangles", high.triangle_count):
-            if grid is not None:
-                records = grid.records
-            else:
-                records = build_records(high.corner_positions())
-            pairs = pair_triangles(low_corners, low_normals, high.positions, high.triangles, front, back)
-    needs_grid = not by_footprint or not pairs.suitable.all()
+            pairs = pair_triangles(low_corners, low_normals, high.positions, high.triangles, front, back,
+                                   FOOTPRINT_PAIRS_PER_TRIANGLE * high.triangle_count + FOOTPRINT_PAIRS_MIN)
+            if pairs is not None:
+                records = grid.records if grid is not None else build_records(high.corner_positions())
+    needs_grid = pairs is None or not pairs.suitable.all()
     plan = group_grids = None
     if needs_grid:
         report_progress("voxelize", 0.0)

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from baker.footprint import NOT_CAST, cast_footprint, pair_triangles
-from baker.fragment import fragment
+from baker.fragment import fragment, texel_coordinates
 from baker.mesh import Mesh, smooth_normals
 from baker.pipeline import bake
 from baker.raycast import build_records, cast_samples
@@ -179,3 +179,81 @@ def test_high_triangles_that_span_many_low_ones():
     for a, b in zip(by_footprint, walked):
         np.testing.assert_array_equal(a, b)
     assert (by_footprint[3] == 1).all()
+
+
+def test_spot_with_layers_within_reach(meshes):
+    """Spot's rays (0.06 each way) reach its legs, ears and udder from neighbouring low triangles, whose smooth
+    normals turn fast: most pairs' margins from the projection fail there, and the feet region bounds them."""
+    from baker.io import load_mesh
+
+    low = load_mesh(meshes / "spot" / "spot_low.obj", require_uvs=True)
+    high = load_mesh(meshes / "spot" / "spot_high.obj")
+    frags, pairs, by_footprint, walked = both(low, high, 192, 2, 0.06, 0.06)
+    for a, b in zip(by_footprint, walked):
+        np.testing.assert_array_equal(a, b)
+    assert (by_footprint[3] == 1).mean() > 0.99
+    # and the regions are tight: at 2048² with 16 samples (the boxes are made for every pair whatever the rows
+    # cast), the pairs' boxes cover a small part of their low triangles' cells
+    size, sub = 2048, 4
+    lc, ln = low_arrays(low)
+    frags = fragment(low.corner_uvs, size, size, sub, (0, 1))
+    cast_footprint(pairs, build_records(high.corner_positions()), high.positions, high.triangles, frags, lc, ln,
+                   low.corner_uvs, size, size, sub, (0, 1), 0.06, 0.06)
+    xy = texel_coordinates(np.ascontiguousarray(low.corner_uvs, np.float64), size, size, sub)
+    owner = np.repeat(np.arange(len(low.triangles)), np.diff(pairs.starts))
+    lo, hi = np.floor(xy.min(axis=1)), np.floor(xy.max(axis=1))  # each low triangle's cells
+    low_area = (hi[:, 0] - lo[:, 0] + 1) * (hi[:, 1] - lo[:, 1] + 1)
+    box = pairs.boxes.astype(np.float64)
+    width = np.minimum(box[:, 1], hi[owner, 0]) - np.maximum(box[:, 0], lo[owner, 0]) + 1
+    height = np.minimum(box[:, 3], hi[owner, 1]) - np.maximum(box[:, 2], lo[owner, 1]) + 1
+    share = (np.clip(width, 0, None) * np.clip(height, 0, None)).sum() / low_area[owner].sum()
+    assert share < 0.3  # measured 0.13; the projection's boxes alone covered the whole triangle in 58% of pairs
+
+
+def test_layers_above_and_below_with_tilted_normals():
+    """A small flat low quad (0.1 across) whose corner normals lean up to 30° apart, over three high layers at
+    −0.04, 0 and +0.03, each a rumpled grid: the normals turn fast against the rays' length, and the layers
+    off the plane are found as the walk finds them."""
+    xy = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], np.float64)
+    tri = np.array([[0, 1, 2], [0, 2, 3]], np.int32)
+    tilt = np.float32([[0.6, 0.0, 1.0], [-0.6, 0.1, 1.0], [0.0, -0.6, 1.0], [0.3, 0.5, 1.0]])
+    low = Mesh(0.1 * xy, tri, tilt[tri], xy[tri][..., :2].copy())
+    rng = np.random.default_rng(5)
+    g = np.linspace(-0.01, 0.11, 25)
+    gx, gy = np.meshgrid(g, g)
+    quads = []
+    for j in range(24):
+        for i in range(24):
+            a = j * 25 + i
+            quads += [[a, a + 1, a + 26], [a, a + 26, a + 25]]
+    quads = np.array(quads, np.int32)
+    positions, faces = [], []
+    for k, z in enumerate((-0.04, 0.0, 0.03)):
+        positions.append(np.column_stack([gx.ravel(), gy.ravel(), z + 0.004 * rng.uniform(-1, 1, gx.size)]))
+        faces.append(quads + k * gx.size)
+    pos, faces = np.vstack(positions), np.vstack(faces)
+    high = Mesh(pos, faces, smooth_normals(pos, faces))
+    for front, back in ((0.05, 0.05), (0.02, 0.06)):
+        frags, pairs, by_footprint, walked = both(low, high, 96, 2, front, back)
+        assert pairs.suitable.all()
+        for a, b in zip(by_footprint, walked):
+            np.testing.assert_array_equal(a, b)
+        assert (by_footprint[3] == 1).mean() > 0.9
+        top = by_footprint[0] >= 2 * len(quads)  # the layer above, where the rays reach it
+        assert top.mean() > 0.9 if front > 0.04 else not top.any()
+
+
+def test_too_many_pairs_leave_the_cast_to_the_walk(sphere_pair, monkeypatch):
+    from baker import pipeline
+
+    low, high = sphere_pair
+    lc, ln = low_arrays(low)
+    assert pair_triangles(lc, ln, high.positions, high.triangles, 0.08, 0.08, max_pairs=10) is None
+    settings = BakeSettings(size=48, space="object", front=0.08, back=0.08, padding=0)
+    by_footprint = bake(low, high, settings)
+    monkeypatch.setattr(pipeline, "FOOTPRINT_PAIRS_PER_TRIANGLE", 0)
+    monkeypatch.setattr(pipeline, "FOOTPRINT_PAIRS_MIN", 10)
+    walked = bake(low, high, settings)
+    assert by_footprint.report["cast"]["method"] == "footprint" and walked.report["cast"] == {"method": "walk"}
+    assert walked.report["grid"] is not None
+    np.testing.assert_array_equal(by_footprint.images["normal"], walked.images["normal"])
