@@ -11,60 +11,85 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .raycast import _interpolate
 from .tangents import _bitangent_one, _encode_one
 
 SPACES = {"object": 0, "tangent": 1}
 
 
+_BLOCK = 256  # samples per block: gathered without branches, then solved in loops that vectorise (measured 1.4x)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _blend(a, i, b0, b1, b2):
+    """Barycentric blend of a[i]'s three corner rows (indexed in place: a view here measured slower)."""
+    return (b0 * a[i, 0, 0] + b1 * a[i, 1, 0] + b2 * a[i, 2, 0],
+            b0 * a[i, 0, 1] + b1 * a[i, 1, 1] + b2 * a[i, 2, 1],
+            b0 * a[i, 0, 2] + b1 * a[i, 1, 2] + b2 * a[i, 2, 2])
+
+
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
 def _shade_normals(hit_tri, hit_bary, frag_tri, frag_bary, high_nrm, low_nrm, low_tan, low_sign, space,
                    per_vertex_bitangent, green_down, values):
-    for f in prange(hit_tri.shape[0]):
-        h = hit_tri[f]
-        if h < 0:
-            for c in range(4):
-                values[f, c] = 0.0
-            continue
-        c1 = np.float64(hit_bary[f, 0])
-        c2 = np.float64(hit_bary[f, 1])
-        vx, vy, vz = _interpolate(high_nrm[h], 1.0 - c1 - c2, c1, c2)
-        length = math.sqrt(vx * vx + vy * vy + vz * vz)
-        if not (length > 0.0):
-            for c in range(4):
-                values[f, c] = 0.0
-            continue
+    n = hit_tri.shape[0]
+    if high_nrm.shape[0] == 0:  # nothing can have been hit (the gathers below read triangle 0 for misses)
+        values[:n] = 0.0
+        return
+    flip = -1.0 if green_down and space == 1 else 1.0
+    for k in prange((n + _BLOCK - 1) // _BLOCK):
+        a = k * _BLOCK
+        m = min(_BLOCK, n - a)
+        # rows: the high normal (0-2), the low frame: tangent (3-5), bitangent or its sign (6-8), normal
+        # (9-11), and the weight (12): 0 for a miss or a high normal without length
+        g = np.empty((13, _BLOCK))
+        for r in range(m):
+            f = a + r
+            h = max(hit_tri[f], 0)
+            c1 = np.float64(hit_bary[f, 0])
+            c2 = np.float64(hit_bary[f, 1])
+            vx, vy, vz = _blend(high_nrm, h, 1.0 - c1 - c2, c1, c2)
+            g[0, r], g[1, r], g[2, r] = vx, vy, vz
+            g[12, r] = 1.0 if (hit_tri[f] >= 0) & (vx * vx + vy * vy + vz * vz > 0.0) else 0.0
+            if space == 1:
+                t = frag_tri[f]
+                b1 = np.float64(frag_bary[f, 0])
+                b2 = np.float64(frag_bary[f, 1])
+                b0 = 1.0 - b1 - b2
+                g[3, r], g[4, r], g[5, r] = _blend(low_tan, t, b0, b1, b2)
+                g[9, r], g[10, r], g[11, r] = _blend(low_nrm, t, b0, b1, b2)
+                g[6, r] = low_sign[t, 0]
         if space == 0:
-            vx /= length
-            vy /= length
-            vz /= length
-        else:  # _encode_one normalises its result whatever the length of v: 8% off, Spot bit for bit the same
-            t = frag_tri[f]
-            b1 = np.float64(frag_bary[f, 0])
-            b2 = np.float64(frag_bary[f, 1])
-            b0 = 1.0 - b1 - b2
-            tx, ty, tz = _interpolate(low_tan[t], b0, b1, b2)
-            nx, ny, nz = _interpolate(low_nrm[t], b0, b1, b2)
-            if per_vertex_bitangent:
-                bx = 0.0
-                by = 0.0
-                bz = 0.0
-                for k, w in ((0, b0), (1, b1), (2, b2)):
-                    ct = low_tan[t, k]
-                    cn = low_nrm[t, k]
-                    cx, cy, cz = _bitangent_one(low_sign[t, k], ct[0], ct[1], ct[2], cn[0], cn[1], cn[2])
+            for r in range(m):
+                l2 = g[0, r] * g[0, r] + g[1, r] * g[1, r] + g[2, r] * g[2, r]
+                inv = 1.0 / math.sqrt(l2) if g[12, r] > 0.0 else 0.0
+                g[0, r] *= inv
+                g[1, r] *= inv
+                g[2, r] *= inv
+        elif per_vertex_bitangent:
+            for r in range(m):
+                t = frag_tri[a + r]
+                b1 = np.float64(frag_bary[a + r, 0])
+                b2 = np.float64(frag_bary[a + r, 1])
+                bx = by = bz = 0.0
+                for j, w in ((0, 1.0 - b1 - b2), (1, b1), (2, b2)):
+                    cx, cy, cz = _bitangent_one(low_sign[t, j], low_tan[t, j, 0], low_tan[t, j, 1], low_tan[t, j, 2],
+                                                low_nrm[t, j, 0], low_nrm[t, j, 1], low_nrm[t, j, 2])
                     bx += w * cx
                     by += w * cy
                     bz += w * cz
-            else:
-                bx, by, bz = _bitangent_one(low_sign[t, 0], tx, ty, tz, nx, ny, nz)
-            vx, vy, vz = _encode_one(vx, vy, vz, tx, ty, tz, bx, by, bz, nx, ny, nz)
-            if green_down:
-                vy = -vy
-        values[f, 0] = vx
-        values[f, 1] = vy
-        values[f, 2] = vz
-        values[f, 3] = 1.0
+                # _encode_one normalises its result whatever the length of v: 8% off, Spot bit for bit the same
+                g[0, r], g[1, r], g[2, r] = _encode_one(g[0, r], g[1, r], g[2, r], g[3, r], g[4, r], g[5, r],
+                                                        bx, by, bz, g[9, r], g[10, r], g[11, r])
+        else:
+            for r in range(m):
+                tx, ty, tz, nx, ny, nz = g[3, r], g[4, r], g[5, r], g[9, r], g[10, r], g[11, r]
+                bx, by, bz = _bitangent_one(g[6, r], tx, ty, tz, nx, ny, nz)
+                g[0, r], g[1, r], g[2, r] = _encode_one(g[0, r], g[1, r], g[2, r], tx, ty, tz, bx, by, bz, nx, ny, nz)
+        for r in range(m):
+            w = g[12, r]
+            values[a + r, 0] = g[0, r] * w
+            values[a + r, 1] = g[1, r] * (w * flip)
+            values[a + r, 2] = g[2, r] * w
+            values[a + r, 3] = w
 
 
 def shade_normals(hit_tri, hit_bary, frags, high_normals, low_normals, low_tangents, low_signs, space: str,

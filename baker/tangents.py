@@ -16,6 +16,8 @@ is ``sign * cross(N, T)``.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -112,20 +114,20 @@ def encode_tangent_space(
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _bitangent_one(sign, tx, ty, tz, sx, sy, sz):
     """B = sign * cross(N, T) for one sample (N = s, the interpolated surface normal); for use inside kernels."""
     return (sign * (sy * tz - sz * ty), sign * (sz * tx - sx * tz), sign * (sx * ty - sy * tx))
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _encode_one(nx, ny, nz, tx, ty, tz, bx, by, bz, sx, sy, sz):
     """The per-sample ``encode_tangent_space`` for kernels, in float64.
 
     n: object-space normal to encode; t: interpolated tangent; b: bitangent (``_bitangent_one`` or the
     interpolated per-vertex one); s: interpolated surface normal (the frame's third column).
     Returns the unit tangent-space vector (x, y, z) with normalise(x*t + y*b + z*s) = n/|n|; (0, 0, 1) when
-    the frame has no volume.
+    the frame has no volume. Without branches, so that a loop of it vectorises (`shade`).
     """
     nx = float(nx)
     ny = float(ny)
@@ -153,14 +155,11 @@ def _encode_one(nx, ny, nz, tx, ty, tz, bx, by, bz, sx, sy, sz):
     x = r0x * nx + r0y * ny + r0z * nz
     y = r1x * nx + r1y * ny + r1z * nz
     z = r2x * nx + r2y * ny + r2z * nz
-    if det < 0.0:
-        x = -x
-        y = -y
-        z = -z
-    length = np.sqrt(x * x + y * y + z * z)
-    if det == 0.0 or not (length > 0.0) or not np.isfinite(length):
-        return 0.0, 0.0, 1.0
-    return x / length, y / length, z / length
+    l2 = x * x + y * y + z * z
+    ok = (det != 0.0) & (l2 > 0.0) & (l2 < math.inf)
+    inv = 1.0 / math.sqrt(l2) if ok else 0.0
+    inv = -inv if det < 0.0 else inv
+    return (x * inv if ok else 0.0), (y * inv if ok else 0.0), (z * inv if ok else 1.0)
 
 
 # --------------------------------------------------------------------------------------------------------------
