@@ -11,6 +11,8 @@ and working folder over a Unix socket, and streams back the output and the exit 
 - Keyed by interpreter, package folder, version and sources, so an upgrade, an edit or another virtual
   environment never talks to a stale daemon. It exits after `--idle` seconds without a request (default 15 minutes).
 - Canceling the client (Ctrl-C, a killed CI step) closes the socket, which cancels the bake.
+- It keeps the meshes it read while their files are unchanged (`baker.io.keep_loaded_meshes`, 512 MiB): the
+  next bake of the same high-poly mesh skips parsing it.
 """
 from __future__ import annotations
 
@@ -25,6 +27,7 @@ import time
 
 PROTOCOL = 1
 DEFAULT_IDLE = 900.0
+MESH_CACHE_BYTES = 512 << 20  # meshes kept between bakes while their files are unchanged (baker.io)
 
 
 def socket_path() -> str:
@@ -164,9 +167,11 @@ class Daemon:
         self.served = 0
 
     def serve(self) -> None:
+        from .io import keep_loaded_meshes
         from .pipeline import keep_freed_memory, warm_up
 
         keep_freed_memory()
+        keep_loaded_meshes(MESH_CACHE_BYTES)
         warm_up()  # compile or load every kernel before the socket exists: a client never waits for it
         path = socket_path()
         os.makedirs(os.path.dirname(path), mode=0o700, exist_ok=True)

@@ -42,7 +42,7 @@ READERS = {
     ".fbx": ("baker.io.fbx", "load_fbx"),
 }
 
-__all__ = ["load_mesh", "check_uv_set", "READERS"]
+__all__ = ["load_mesh", "check_uv_set", "keep_loaded_meshes", "READERS"]
 
 
 # how error messages name a file's role; other roles are used as given
@@ -67,6 +67,37 @@ def check_uv_set(path: str | os.PathLike, uv_set: str | int | None, label: str) 
                         f"UV set from {ext} files", field="uv_set")
 
 
+_kept: dict | None = None  # (file identity, arguments) -> Mesh, oldest first; None: keep nothing
+_kept_budget = 0
+
+
+def keep_loaded_meshes(budget_bytes: int) -> None:
+    """From now on keep the meshes load_mesh reads, up to budget_bytes of arrays in all (the least recently used
+    go first), and hand one out again while its file is unchanged: the same device, inode, size and modification
+    time. For the bake daemon, whose users bake the same high-poly mesh again and again (parsing the 1.3M-triangle
+    sphere's OBJ takes 0.9 s). Only meshes that need nothing but their own file are kept: no textures, no
+    material values (an OBJ's .mtl can change beside it). Callers must not modify a mesh they are given."""
+    global _kept, _kept_budget
+    _kept = {} if _kept is None else _kept
+    _kept_budget = int(budget_bytes)
+
+
+def _mesh_bytes(mesh) -> int:
+    return sum(a.nbytes for a in (mesh.positions, mesh.triangles, mesh.corner_normals, mesh.corner_uvs,
+                                  mesh.corner_colors, mesh.face_ids, mesh.mesh_ids, mesh.material_ids)
+               if a is not None)
+
+
+def _self_contained(mesh) -> bool:
+    from baker.mesh import Material
+
+    plain = Material()
+    return all(m.base_color_texture is None and m.metallic_roughness_texture is None and m.emissive_texture is None
+               and tuple(m.base_color) == plain.base_color and tuple(m.emissive) == plain.emissive
+               and (m.metallic, m.roughness, m.opacity) == (plain.metallic, plain.roughness, plain.opacity)
+               for m in mesh.materials)
+
+
 def load_mesh(path: str | os.PathLike, *, require_uvs: bool = False, role: str = "mesh",
               uv_set: str | int | None = None):
     """Read a mesh file into a `baker.mesh.Mesh`, dispatching on the file's extension.
@@ -74,7 +105,28 @@ def load_mesh(path: str | os.PathLike, *, require_uvs: bool = False, role: str =
     require_uvs: refuse a mesh without UV coordinates (the low-poly mesh of a bake needs them).
     role: what the file is for ("low", "high", "cage" or any words), named in error messages.
     uv_set: which UV set becomes corner_uvs, by name or number (0 = the first), in FBX and USD files.
+    Where keep_loaded_meshes was called, an unchanged file's mesh is the one read before.
     """
+    if _kept is None:
+        return _read(path, require_uvs, role, uv_set)
+    try:
+        st = os.stat(path)
+        key = (os.path.realpath(path), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, require_uvs, role,
+               None if uv_set is None else str(uv_set))
+    except OSError:
+        return _read(path, require_uvs, role, uv_set)  # and its error
+    mesh = _kept.pop(key, None)
+    if mesh is None:
+        mesh = _read(path, require_uvs, role, uv_set)
+        if not (_self_contained(mesh) and _mesh_bytes(mesh) <= _kept_budget):
+            return mesh
+    _kept[key] = mesh  # the newest last
+    while sum(_mesh_bytes(m) for m in _kept.values()) > _kept_budget:
+        del _kept[next(iter(_kept))]
+    return mesh
+
+
+def _read(path, require_uvs: bool, role: str, uv_set):
     p = Path(path)
     label = _label(path, role)
     ext = p.suffix.lower()

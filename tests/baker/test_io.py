@@ -1113,3 +1113,33 @@ def test_crowded_buckets_hold_every_copy_even_with_few_buckets():
     for bits, most_crowded in ((4, len(tris)), (20, 100)):  # 16 buckets: nearly all crowded; 2**20: few
         _, zero, crowded = face_check_kernel(positions, tris.astype(np.int64), 1e-24, 8, bits)
         assert not zero.any() and crowded[-12:].all() and crowded.sum() <= most_crowded
+
+
+def test_kept_meshes_are_handed_out_again_until_their_file_changes(tmp_path, monkeypatch):
+    import os
+
+    import baker.io as bio
+
+    monkeypatch.setattr(bio, "_kept", None)
+    monkeypatch.setattr(bio, "_kept_budget", 0)
+    path = tmp_path / "tri.obj"
+    path.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    assert bio.load_mesh(path) is not bio.load_mesh(path)  # nothing is kept unless asked
+    bio.keep_loaded_meshes(1 << 20)
+    first = bio.load_mesh(path)
+    assert bio.load_mesh(path) is first
+    assert bio.load_mesh(path, role="high") is not first  # other arguments: read again
+    mtime = path.stat().st_mtime_ns
+    path.write_text("v 0 0 0\nv 2 0 0\nv 0 2 0\nf 1 2 3\n")  # the same size
+    os.utime(path, ns=(mtime + 10**9, mtime + 10**9))
+    changed = bio.load_mesh(path)
+    assert changed is not first and changed.positions.max() == 2.0
+    # a mesh whose materials come from beside it (an .mtl) is read every time
+    (tmp_path / "m.mtl").write_text("newmtl red\nKd 1 0 0\n")
+    coloured = tmp_path / "coloured.obj"
+    coloured.write_text("mtllib m.mtl\nusemtl red\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    assert bio.load_mesh(coloured) is not bio.load_mesh(coloured)
+    # and the budget holds: a smaller one keeps nothing larger
+    bio.keep_loaded_meshes(16)
+    assert bio.load_mesh(path) is not bio.load_mesh(path)
+    assert bio._kept == {}
