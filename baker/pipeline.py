@@ -210,14 +210,14 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
     pairs = records = None
     if by_footprint:
         from .footprint import pair_triangles
-        from .raycast import build_records
+        from .raycast import mesh_records
 
         report_progress("pair", 0.0)
         with prof.stage("PairTriangles", high.triangle_count):
             pairs = pair_triangles(low_corners, low_normals, high.positions, high.triangles, front, back,
                                    FOOTPRINT_PAIRS_PER_TRIANGLE * high.triangle_count + FOOTPRINT_PAIRS_MIN)
             if pairs is not None:
-                records = grid.records if grid is not None else build_records(high.corner_positions())
+                records = grid.records if grid is not None else mesh_records(high.positions, high.triangles)
     needs_grid = pairs is None or not pairs.suitable.all()
     plan = group_grids = None
     if needs_grid:

@@ -47,16 +47,31 @@ def build_records(corners: np.ndarray) -> np.ndarray:
     if corners.ndim != 3 or corners.shape[1:] != (3, 3):
         raise ValueError("corners must be (T, 3, 3)")
     records = np.empty((len(corners), 12))
-    _build_records(corners, records)
+    _build_records(corners.reshape(-1, 3), np.arange(3 * len(corners)).reshape(-1, 3), records)
+    return records
+
+
+def mesh_records(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """build_records for a mesh given as positions (V, 3) and triangles (T, 3), read in place: gathering the
+    corners first cost the 1.3M-triangle sphere 0.09 s, the records themselves 0.02 s."""
+    positions = np.ascontiguousarray(positions, np.float64)
+    triangles = np.ascontiguousarray(triangles)
+    if positions.ndim != 2 or positions.shape[1] != 3 or triangles.ndim != 2 or triangles.shape[1] != 3:
+        raise ValueError("positions must be (V, 3) and triangles (T, 3)")
+    if len(triangles) and not (triangles.min() >= 0 and triangles.max() < len(positions)):
+        raise ValueError("triangle index out of range")
+    records = np.empty((len(triangles), 12))
+    _build_records(positions, triangles, records)
     return records
 
 
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
-def _build_records(corners, rec):
-    for t in prange(corners.shape[0]):
-        v = corners[t]
-        ax, ay, az = v[1, 0] - v[0, 0], v[1, 1] - v[0, 1], v[1, 2] - v[0, 2]  # e1
-        bx, by, bz = v[2, 0] - v[0, 0], v[2, 1] - v[0, 1], v[2, 2] - v[0, 2]  # e2
+def _build_records(positions, triangles, rec):
+    for t in prange(triangles.shape[0]):
+        p0, p1, p2 = positions[triangles[t, 0]], positions[triangles[t, 1]], positions[triangles[t, 2]]
+        ox, oy, oz = p0[0], p0[1], p0[2]
+        ax, ay, az = p1[0] - ox, p1[1] - oy, p1[2] - oz  # e1
+        bx, by, bz = p2[0] - ox, p2[1] - oy, p2[2] - oz  # e2
         nx = ay * bz - az * by
         ny = az * bx - ax * bz
         nz = ax * by - ay * bx
@@ -64,9 +79,9 @@ def _build_records(corners, rec):
         rec[t, R_NX] = nx
         rec[t, R_NY] = ny
         rec[t, R_NZ] = nz
-        rec[t, R_V0X] = v[0, 0]
-        rec[t, R_V0Y] = v[0, 1]
-        rec[t, R_V0Z] = v[0, 2]
+        rec[t, R_V0X] = ox
+        rec[t, R_V0Y] = oy
+        rec[t, R_V0Z] = oz
         rec[t, R_E1X] = (by * nz - bz * ny) * inv
         rec[t, R_E1Y] = (bz * nx - bx * nz) * inv
         rec[t, R_E1Z] = (bx * ny - by * nx) * inv

@@ -6,7 +6,7 @@ from baker.footprint import NOT_CAST, cast_footprint, pair_triangles
 from baker.fragment import fragment, texel_coordinates
 from baker.mesh import Mesh, smooth_normals
 from baker.pipeline import bake
-from baker.raycast import build_records, cast_samples
+from baker.raycast import cast_samples, mesh_records
 from baker.settings import BakeSettings
 from baker.voxelize import voxelize
 from tests.baker.test_rays import icosphere, uv_sphere
@@ -30,7 +30,7 @@ def both(low, high, size, sub, front, back, rows=None, ignore_backfaces=False):
     frags = fragment(low.corner_uvs, size, size, sub, rows)
     lc, ln = low_arrays(low)
     pairs = pair_triangles(lc, ln, high.positions, high.triangles, front, back)
-    records = build_records(high.corner_positions())
+    records = mesh_records(high.positions, high.triangles)  # the walk's grid gathers the corners first
     by_footprint = cast_footprint(pairs, records, high.positions, high.triangles, frags, lc, ln, low.corner_uvs,
                                   size, size, sub, rows, front, back, ignore_backfaces)
     grid = voxelize(high.positions, high.triangles)
@@ -153,6 +153,8 @@ def test_bad_input_is_refused(sphere_pair):
         pair_triangles(lc, ln, high.positions, high.triangles, -0.1, 0.1)
     pairs = pair_triangles(lc, ln, high.positions, high.triangles, 0.1, 0.1)
     frags = fragment(low.corner_uvs, 16, 16, 1, (0, 16))
+    with pytest.raises(ValueError, match="index out of range"):
+        mesh_records(high.positions, high.triangles + len(high.positions))
     with pytest.raises(ValueError, match="records"):
         cast_footprint(pairs, np.zeros((3, 12)), high.positions, high.triangles, frags, lc, ln, low.corner_uvs,
                        16, 16, 1, (0, 16), 0.1, 0.1)
@@ -197,7 +199,7 @@ def test_spot_with_layers_within_reach(meshes):
     size, sub = 2048, 4
     lc, ln = low_arrays(low)
     frags = fragment(low.corner_uvs, size, size, sub, (0, 1))
-    cast_footprint(pairs, build_records(high.corner_positions()), high.positions, high.triangles, frags, lc, ln,
+    cast_footprint(pairs, mesh_records(high.positions, high.triangles), high.positions, high.triangles, frags, lc, ln,
                    low.corner_uvs, size, size, sub, (0, 1), 0.06, 0.06)
     xy = texel_coordinates(np.ascontiguousarray(low.corner_uvs, np.float64), size, size, sub)
     owner = np.repeat(np.arange(len(low.triangles)), np.diff(pairs.starts))
