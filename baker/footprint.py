@@ -518,8 +518,9 @@ def _box(pa, pb, pc, low, fr, corners, reach, inv_c, ku, kv, lean, shape):
             lv = min(lv, -hh * lean[i, 1])
             hv = max(hv, -hh * lean[i, 1])
         big = max(big, abs(lean[i, 0]), abs(lean[i, 1]))
-    # samples up to _B_TOL outside L: τ a little outside the triangle of the τ_i
-    lean_slack = 1e-4 * big * h_max
+    # samples up to _B_TOL outside L: τ a little outside the triangle of the τ_i (weights down to about
+    # −_B_TOL·c_max/c_min, c ≥ _MIN_COS·|N|)
+    lean_slack = 1e-3 * big * h_max
     mu, mv = 0.5 * (lu + hu), 0.5 * (lv + hv)
     for j, q in enumerate((pa, pb, pc)):
         shape[2 * j] = u0 + q[7] * ua + q[8] * ub + mu

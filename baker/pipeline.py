@@ -200,9 +200,10 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
     low_corners = np.ascontiguousarray(low.corner_positions(), np.float64)
     low_normals = np.ascontiguousarray(low.corner_normals, np.float32)
     high_normals = np.ascontiguousarray(high.corner_normals, np.float32)
-    # The outside-in cast without a cage runs by footprint (baker.footprint): the same hits as the walk, in
-    # half its time or less (Spot and the spheres, 1 and 16 samples, measured), and no voxel grid unless a low
-    # triangle the footprint cannot take needs one. Rays long against the meshes would pair each high triangle
+    # The outside-in cast without a cage runs by footprint (baker.footprint): the same hits as the walk, faster
+    # on every benchmark pair (half the time for Spot with 16 samples; pairing included against the grid's
+    # build: 0.71x for the 1.3M-triangle sphere), and no voxel grid unless a low triangle the footprint cannot
+    # take needs one. Rays long against the meshes would pair each high triangle
     # with many low ones; past a cap on the pairs the walk casts. Bakes whose maps need the grid anyway
     # (secondary rays, hit geometry) keep the walk: the footprint's records and pairs would sit beside the grid.
     by_footprint = (settings.rays == "outside-in" and cage is None and settings.cage_offset is None
