@@ -796,6 +796,17 @@ def _test(records, h, ray, r, tmax, tol, skip_back):
 
 
 @njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def _test_and_keep(records, h, ray, r, tmax, tol, skip_back, f_row, hit_tri, hit_bary):
+    """`_test`, and a hit kept as held ray r's best so far."""
+    hit, t_hit, h1, h2 = _test(records, h, ray, r, tmax, tol, skip_back)
+    if hit:
+        ray[r, 6] = t_hit
+        hit_tri[f_row + r] = h
+        hit_bary[f_row + r, 0] = h1
+        hit_bary[f_row + r, 1] = h2
+
+
+@njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri, records, low_pos, nrm, corners, bary,
                 texel, front, tmax, tol, skip_back, hit_tri, hit_bary, hit_dist, hit_kind):
     """Rows [ra, rb) of one low triangle: its fragments f_row .. f_row + held − 1.
@@ -879,12 +890,7 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
                 r = slot[(j - ra) * width + (i - b_lo)]
                 if r < 0 or ray[r, 6] < t_least:
                     continue
-                hit, t_hit, h1, h2 = _test(records, h, ray, r, tmax, tol, skip_back)
-                if hit:
-                    ray[r, 6] = t_hit
-                    hit_tri[f_row + r] = h
-                    hit_bary[f_row + r, 0] = h1
-                    hit_bary[f_row + r, 1] = h2
+                _test_and_keep(records, h, ray, r, tmax, tol, skip_back, f_row, hit_tri, hit_bary)
     for k in range(n_strays):
         r = strays[k]
         ci = cell_of[r, 0]
@@ -892,13 +898,7 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
         for p in range(boxes.shape[0]):
             if not (boxes[p, 0] <= ci and ci <= boxes[p, 1] and boxes[p, 2] <= cj and cj <= boxes[p, 3]):
                 continue
-            h = tri[p_a + p]
-            hit, t_hit, h1, h2 = _test(records, h, ray, r, tmax, tol, skip_back)
-            if hit:
-                ray[r, 6] = t_hit
-                hit_tri[f_row + r] = h
-                hit_bary[f_row + r, 0] = h1
-                hit_bary[f_row + r, 1] = h2
+            _test_and_keep(records, tri[p_a + p], ray, r, tmax, tol, skip_back, f_row, hit_tri, hit_bary)
     for r in range(held):
         f = f_row + r
         if ray[r, 6] >= 0.0:

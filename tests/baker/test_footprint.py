@@ -20,6 +20,16 @@ def bumpy(subdivisions_mesh, amplitude, seed):
     return Mesh(v, subdivisions_mesh.triangles, smooth_normals(v, subdivisions_mesh.triangles))
 
 
+def grid_triangles(n):
+    """The two triangles of each cell of an n × n grid of (n + 1)² vertices, row by row."""
+    faces = []
+    for j in range(n):
+        for i in range(n):
+            a = j * (n + 1) + i
+            faces += [[a, a + 1, a + n + 2], [a, a + n + 2, a + n + 1]]
+    return np.array(faces, np.int32)
+
+
 def low_arrays(low):
     return (np.ascontiguousarray(low.corner_positions(), np.float64),
             np.ascontiguousarray(low.corner_normals, np.float32))
@@ -130,12 +140,7 @@ def test_a_two_triangle_quad_in_several_blocks():
     g = np.linspace(0, 1, 41)
     gx, gy = np.meshgrid(g, g)
     pos = np.column_stack([gx.ravel(), gy.ravel(), 0.02 * rng.uniform(-1, 1, gx.size)])
-    faces = []
-    for j in range(40):
-        for i in range(40):
-            a = j * 41 + i
-            faces += [[a, a + 1, a + 42], [a, a + 42, a + 41]]
-    faces = np.array(faces, np.int32)
+    faces = grid_triangles(40)
     high = Mesh(pos, faces, smooth_normals(pos, faces))
     frags, _, by_footprint, walked = both(low, high, 512, 1, 0.05, 0.05)
     assert np.bincount(frags.triangle).min() > (1 << 16)
@@ -167,12 +172,7 @@ def test_high_triangles_that_span_many_low_ones():
     g = np.linspace(0, 1, n + 1)
     gx, gy = np.meshgrid(g, g)
     pos = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
-    faces = []
-    for j in range(n):
-        for i in range(n):
-            a = j * (n + 1) + i
-            faces += [[a, a + 1, a + n + 2], [a, a + n + 2, a + n + 1]]
-    faces = np.array(faces, np.int32)
+    faces = grid_triangles(n)
     low = Mesh(pos, faces, np.tile(np.float32([0, 0, 1]), (len(faces), 3, 1)), pos[faces][..., :2].copy())
     big = np.array([[-0.1, -0.1, 0.01], [1.1, -0.1, 0.03], [1.1, 1.1, 0.02], [-0.1, 1.1, 0.0]])
     high = Mesh(big, np.array([[0, 1, 2], [0, 2, 3]], np.int32), smooth_normals(big, np.array([[0, 1, 2], [0, 2, 3]])))
@@ -223,12 +223,7 @@ def test_layers_above_and_below_with_tilted_normals():
     rng = np.random.default_rng(5)
     g = np.linspace(-0.01, 0.11, 25)
     gx, gy = np.meshgrid(g, g)
-    quads = []
-    for j in range(24):
-        for i in range(24):
-            a = j * 25 + i
-            quads += [[a, a + 1, a + 26], [a, a + 26, a + 25]]
-    quads = np.array(quads, np.int32)
+    quads = grid_triangles(24)
     positions, faces = [], []
     for k, z in enumerate((-0.04, 0.0, 0.03)):
         positions.append(np.column_stack([gx.ravel(), gy.ravel(), z + 0.004 * rng.uniform(-1, 1, gx.size)]))
