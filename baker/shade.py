@@ -85,11 +85,11 @@ def _shade_normals(hit_tri, hit_bary, frag_tri, frag_bary, high_nrm, low_nrm, lo
                 bx, by, bz = _bitangent_one(g[6, r], tx, ty, tz, nx, ny, nz)
                 g[0, r], g[1, r], g[2, r] = _encode_one(g[0, r], g[1, r], g[2, r], tx, ty, tz, bx, by, bz, nx, ny, nz)
         for r in range(m):
-            w = g[12, r]
-            values[a + r, 0] = g[0, r] * w
-            values[a + r, 1] = g[1, r] * (w * flip)
-            values[a + r, 2] = g[2, r] * w
-            values[a + r, 3] = w
+            w = g[12, r] > 0.0  # a select, not a product: a NaN normal of weight 0 must not reach the buffer
+            values[a + r, 0] = g[0, r] if w else 0.0
+            values[a + r, 1] = g[1, r] * flip if w else 0.0
+            values[a + r, 2] = g[2, r] if w else 0.0
+            values[a + r, 3] = 1.0 if w else 0.0
 
 
 def shade_normals(hit_tri, hit_bary, frags, high_normals, low_normals, low_tangents, low_signs, space: str,
