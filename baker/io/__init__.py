@@ -75,7 +75,7 @@ def keep_loaded_meshes(budget_bytes: int) -> None:
     """From now on keep the meshes load_mesh reads, up to budget_bytes of arrays in all (the least recently used
     go first), and hand one out again while its file is unchanged: the same device, inode, size and modification
     time. For the bake daemon, whose users bake the same high-poly mesh again and again (parsing the 1.3M-triangle
-    sphere's OBJ takes 0.9 s). Only meshes that need nothing but their own file are kept: no textures, no
+    sphere's OBJ took 0.45 s of a 1.6 s warm bake). Only meshes that need nothing but their own file are kept: no textures, no
     material values (an OBJ's .mtl can change beside it). Callers must not modify a mesh they are given."""
     global _kept, _kept_budget
     _kept = {} if _kept is None else _kept
