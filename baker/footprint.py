@@ -763,19 +763,19 @@ def _cast_low(t, starts, tri, all_boxes, all_shapes, suitable, records, low_corn
 def _test(records, h, ray, r, tmax, tol, skip_back):
     """raycast._visit's test of high triangle h against held ray r, over the union of the walk's voxel spans:
     (hit, t, b1, b2), t and the barycentrics already divided."""
-    dx, dy, dz = ray[r, 3], ray[r, 4], ray[r, 5]
+    dx, dy, dz = ray[3, r], ray[4, r], ray[5, r]
     rnx = records[h, R_NX]
     rny = records[h, R_NY]
     rnz = records[h, R_NZ]
-    wx = ray[r, 0] - records[h, R_V0X]
-    wy = ray[r, 1] - records[h, R_V0Y]
-    wz = ray[r, 2] - records[h, R_V0Z]
+    wx = ray[0, r] - records[h, R_V0X]
+    wy = ray[1, r] - records[h, R_V0Y]
+    wz = ray[2, r] - records[h, R_V0Z]
     den = rnx * dx + rny * dy + rnz * dz
     num = -(rnx * wx + rny * wy + rnz * wz)
     flip = -1.0 if den < 0.0 else 1.0
     den *= flip
     num *= flip
-    if not ((den > 0.0) & (num >= -tol * den) & (num <= (tmax + tol) * den) & (num < ray[r, 6] * den)):
+    if not ((den > 0.0) & (num >= -tol * den) & (num <= (tmax + tol) * den) & (num < ray[6, r] * den)):
         return False, 0.0, 0.0, 0.0
     e1x = records[h, R_E1X]
     e1y = records[h, R_E1Y]
@@ -800,7 +800,7 @@ def _test_and_keep(records, h, ray, r, tmax, tol, skip_back, f_row, hit_tri, hit
     """`_test`, and a hit kept as held ray r's best so far."""
     hit, t_hit, h1, h2 = _test(records, h, ray, r, tmax, tol, skip_back)
     if hit:
-        ray[r, 6] = t_hit
+        ray[6, r] = t_hit
         hit_tri[f_row + r] = h
         hit_bary[f_row + r, 0] = h1
         hit_bary[f_row + r, 1] = h2
@@ -830,41 +830,42 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
     u0, v0 = corners[0, 0], corners[0, 1]
     ua, va = corners[1, 0] - u0, corners[1, 1] - v0
     ub, vb = corners[2, 0] - u0, corners[2, 1] - v0
-    # the rays as the walk sets them up (raycast._cast_samples); best t in column 6, -1 where there is no ray
-    ray = np.empty((held, 7))
+    # the rays as the walk sets them up (raycast._cast_samples); best t in row 6, -1 where there is no ray.
+    # Rows of one quantity each, set up without branches: the loop vectorises.
+    ray = np.empty((7, held))
+    cu = np.empty(held)
+    cv = np.empty(held)
     for r in range(held):
         f = f_row + r
-        hit_kind[f] = 0
-        ray[r, 6] = -1.0
-        if texel[f] < 0:
-            continue
         b1 = np.float64(bary[f, 0])
         b2 = np.float64(bary[f, 1])
         b0 = 1.0 - b1 - b2
         px, py, pz = _interpolate(low_pos, b0, b1, b2)
         nx, ny, nz = _interpolate(nrm, b0, b1, b2)
         length = math.sqrt(nx * nx + ny * ny + nz * nz)
-        if not (length > 0.0):
-            continue
-        if not (b0 >= -_B_TOL and b1 >= -_B_TOL and b2 >= -_B_TOL):
-            hit_kind[f] = NOT_CAST  # outside the prism the pairs were made for
-            continue
+        inside = (b0 >= -_B_TOL) & (b1 >= -_B_TOL) & (b2 >= -_B_TOL)
+        good = (texel[f] >= 0) & (length > 0.0)
         nx /= length
         ny /= length
         nz /= length
-        ray[r, 0] = px + front * nx
-        ray[r, 1] = py + front * ny
-        ray[r, 2] = pz + front * nz
-        ray[r, 3] = -nx
-        ray[r, 4] = -ny
-        ray[r, 5] = -nz
-        ray[r, 6] = math.inf
+        ray[0, r] = px + front * nx
+        ray[1, r] = py + front * ny
+        ray[2, r] = pz + front * nz
+        ray[3, r] = -nx
+        ray[4, r] = -ny
+        ray[5, r] = -nz
+        ray[6, r] = math.inf if good & inside else -1.0
+        hit_kind[f] = NOT_CAST if good and not inside else 0  # NOT_CAST: outside the prism the pairs were made for
+        cu[r] = u0 + b1 * ua + b2 * ub
+        cv[r] = v0 + b1 * va + b2 * vb
+    for r in range(held):
+        if not (ray[6, r] > 0.0):
+            continue
+        f = f_row + r
         hit_bary[f, 0] = 0.0
         hit_bary[f, 1] = 0.0
-        u = u0 + b1 * ua + b2 * ub
-        v = v0 + b1 * va + b2 * vb
-        ci = int(math.floor(min(max(u, -_FAR), _FAR)))
-        cj = int(math.floor(min(max(v, -_FAR), _FAR)))
+        ci = int(math.floor(min(max(cu[r], -_FAR), _FAR)))
+        cj = int(math.floor(min(max(cv[r], -_FAR), _FAR)))
         cell_of[r, 0] = ci
         cell_of[r, 1] = cj
         if ci >= b_lo and ci < b_hi and cj >= ra and cj < rb and slot[(cj - ra) * width + (ci - b_lo)] < 0:
@@ -888,7 +889,7 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
             ia, ib = _span(shapes[p], j - boxes[p, 2])
             for i in range(max(c_lo, boxes[p, 0] + ia), min(c_hi, boxes[p, 0] + ib) + 1):
                 r = slot[(j - ra) * width + (i - b_lo)]
-                if r < 0 or ray[r, 6] < t_least:
+                if r < 0 or ray[6, r] < t_least:
                     continue
                 _test_and_keep(records, h, ray, r, tmax, tol, skip_back, f_row, hit_tri, hit_bary)
     for k in range(n_strays):
@@ -901,8 +902,8 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
             _test_and_keep(records, tri[p_a + p], ray, r, tmax, tol, skip_back, f_row, hit_tri, hit_bary)
     for r in range(held):
         f = f_row + r
-        if ray[r, 6] >= 0.0:
-            hit_dist[f] = front - ray[r, 6]
+        if ray[6, r] >= 0.0:
+            hit_dist[f] = front - ray[6, r]
             if hit_tri[f] >= 0:
                 hit_kind[f] = 1
 
@@ -924,10 +925,12 @@ def cast_footprint(pairs: Pairs, records: np.ndarray, positions: np.ndarray, tri
         raise ValueError("pairs were made for shorter rays")
     n = len(frags.texel)
     n_low = len(low_corners)
-    first = np.zeros(n_low + 1, np.int64)
-    np.cumsum(np.bincount(frags.triangle, minlength=n_low), out=first[1:])
-    if n and not (np.diff(frags.triangle) >= 0).all():
-        raise ValueError("fragments must be in fragment()'s order")
+    first = frags.starts  # fragment() gives each triangle's range; a scan of 39M samples cost 0.25 s a bake
+    if first is None or len(first) != n_low + 1:
+        first = np.zeros(n_low + 1, np.int64)
+        np.cumsum(np.bincount(frags.triangle, minlength=n_low), out=first[1:])
+        if n and not (np.diff(frags.triangle) >= 0).all():
+            raise ValueError("fragments must be in fragment()'s order")
     hit_tri = np.empty(n, np.int32)
     hit_bary = np.zeros((n, 2), np.float32)
     hit_dist = np.zeros(n, np.float32)

@@ -27,6 +27,8 @@ class Fragments:
     area: np.ndarray  # (F,) float32, in texels (a sub-texel piece's area is divided by s²)
     triangle: np.ndarray  # (F,) int32, low-poly triangle
     bary: np.ndarray  # (F, 2) float32, centroid weights of the triangle's vertices 1 and 2
+    # (T + 1,) int64 where fragment() made them: triangle t's pieces are [starts[t], starts[t + 1])
+    starts: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.texel)
@@ -61,7 +63,7 @@ def fragment(corner_uvs: np.ndarray, width: int, height: int, sub: int = 1,
     np.cumsum(counts, out=starts[1:])
     n = int(starts[-1])
     out = Fragments(np.empty(n, np.int64), np.empty(n, np.float32), np.empty(n, np.int32),
-                    np.empty((n, 2), np.float32))
+                    np.empty((n, 2), np.float32), starts)
     # Runs of triangles with about equal numbers of fragments, a few per thread: a band's triangles can be one
     # run of indices (a UV sphere's rows), which an even split by index would give to one thread.
     parts = max(1, min(len(xy), 4 * get_num_threads()))
