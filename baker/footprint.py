@@ -709,9 +709,12 @@ def _cast_low(t, starts, tri, all_boxes, all_shapes, suitable, records, low_corn
     f1 = first[t + 1]
     if f1 == f0:
         return
-    for f in range(f0, f1):
+    for f in range(f0, f1):  # every sample's entries (the arrays come uninitialised: zeroing them cost 0.05 s)
         hit_tri[f] = -1
         hit_kind[f] = NOT_CAST
+        hit_bary[f, 0] = 0.0
+        hit_bary[f, 1] = 0.0
+        hit_dist[f] = 0.0
     if not suitable[t]:
         return
     corners = xy[t]
@@ -861,9 +864,6 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
     for r in range(held):
         if not (ray[6, r] > 0.0):
             continue
-        f = f_row + r
-        hit_bary[f, 0] = 0.0
-        hit_bary[f, 1] = 0.0
         ci = int(math.floor(min(max(cu[r], -_FAR), _FAR)))
         cj = int(math.floor(min(max(cv[r], -_FAR), _FAR)))
         cell_of[r, 0] = ci
@@ -932,8 +932,8 @@ def cast_footprint(pairs: Pairs, records: np.ndarray, positions: np.ndarray, tri
         if n and not (np.diff(frags.triangle) >= 0).all():
             raise ValueError("fragments must be in fragment()'s order")
     hit_tri = np.empty(n, np.int32)
-    hit_bary = np.zeros((n, 2), np.float32)
-    hit_dist = np.zeros(n, np.float32)
+    hit_bary = np.empty((n, 2), np.float32)
+    hit_dist = np.empty(n, np.float32)
     hit_kind = np.empty(n, np.int8)
     xy = texel_coordinates(np.ascontiguousarray(corner_uvs, np.float64), width, height, sub)
     key = (width, height, sub)
