@@ -121,6 +121,16 @@ def _bitangent_one(sign, tx, ty, tz, sx, sy, sz):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _as_float64(x):
+    return np.float64(x)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _as_float32(x):
+    return np.float32(x)
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _encode_one(nx, ny, nz, tx, ty, tz, bx, by, bz, sx, sy, sz):
     """The per-sample ``encode_tangent_space`` for kernels, in float64.
 
@@ -129,18 +139,25 @@ def _encode_one(nx, ny, nz, tx, ty, tz, bx, by, bz, sx, sy, sz):
     Returns the unit tangent-space vector (x, y, z) with normalise(x*t + y*b + z*s) = n/|n|; (0, 0, 1) when
     the frame has no volume. Without branches, so that a loop of it vectorises (`shade`).
     """
-    nx = float(nx)
-    ny = float(ny)
-    nz = float(nz)
-    tx = float(tx)
-    ty = float(ty)
-    tz = float(tz)
-    bx = float(bx)
-    by = float(by)
-    bz = float(bz)
-    sx = float(sx)
-    sy = float(sy)
-    sz = float(sz)
+    return _encode_as(_as_float64, nx, ny, nz, tx, ty, tz, bx, by, bz, sx, sy, sz)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _encode_one32(nx, ny, nz, tx, ty, tz, bx, by, bz, sx, sy, sz):
+    """`_encode_one` in float32, for unit-length n, t and s: twice the lanes where it vectorises (`shade`: 1.5x
+    faster), within 3e-7 of float64, far below a 16-bit PNG's step."""
+    return _encode_as(_as_float32, nx, ny, nz, tx, ty, tz, bx, by, bz, sx, sy, sz)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _encode_as(real, nx, ny, nz, tx, ty, tz, bx, by, bz, sx, sy, sz):
+    """`_encode_one` computed in the type that real() converts to."""
+    nx, ny, nz = real(nx), real(ny), real(nz)
+    tx, ty, tz = real(tx), real(ty), real(tz)
+    bx, by, bz = real(bx), real(by), real(bz)
+    sx, sy, sz = real(sx), real(sy), real(sz)
+    zero = real(0.0)
+    one = real(1.0)
     # adjugate rows: b x s, s x t, t x b
     r0x = by * sz - bz * sy
     r0y = bz * sx - bx * sz
@@ -156,10 +173,10 @@ def _encode_one(nx, ny, nz, tx, ty, tz, bx, by, bz, sx, sy, sz):
     y = r1x * nx + r1y * ny + r1z * nz
     z = r2x * nx + r2y * ny + r2z * nz
     l2 = x * x + y * y + z * z
-    ok = (det != 0.0) & (l2 > 0.0) & (l2 < math.inf)
-    inv = 1.0 / math.sqrt(l2) if ok else 0.0
-    inv = -inv if det < 0.0 else inv
-    return (x * inv if ok else 0.0), (y * inv if ok else 0.0), (z * inv if ok else 1.0)
+    ok = (det != zero) & (l2 > zero) & (l2 < math.inf)
+    inv = one / np.sqrt(l2) if ok else zero
+    inv = -inv if det < zero else inv
+    return (x * inv if ok else zero), (y * inv if ok else zero), (z * inv if ok else one)
 
 
 # --------------------------------------------------------------------------------------------------------------
