@@ -833,21 +833,35 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
     u0, v0 = corners[0, 0], corners[0, 1]
     ua, va = corners[1, 0] - u0, corners[1, 1] - v0
     ub, vb = corners[2, 0] - u0, corners[2, 1] - v0
-    # the rays as the walk sets them up (raycast._cast_samples); best t in row 6, -1 where there is no ray.
-    # Rows of one quantity each, set up without branches: the loop vectorises.
-    ray = np.empty((7, held))
-    cu = np.empty(held)
-    cv = np.empty(held)
+    # the rays as the walk sets them up (raycast._cast_samples); best t in row 6, -1 where there is no ray; the
+    # start's cell coordinates in rows 7 and 8. Gathered first, then set up from local arrays and the corners
+    # held in scalars: that loop vectorises.
+    src_b = np.empty((3, held))
     for r in range(held):
         f = f_row + r
-        b1 = np.float64(bary[f, 0])
-        b2 = np.float64(bary[f, 1])
+        src_b[0, r] = bary[f, 0]
+        src_b[1, r] = bary[f, 1]
+        src_b[2, r] = 1.0 if texel[f] >= 0 else 0.0
+    p0x, p0y, p0z = low_pos[0, 0], low_pos[0, 1], low_pos[0, 2]
+    p1x, p1y, p1z = low_pos[1, 0], low_pos[1, 1], low_pos[1, 2]
+    p2x, p2y, p2z = low_pos[2, 0], low_pos[2, 1], low_pos[2, 2]
+    n0x, n0y, n0z = np.float64(nrm[0, 0]), np.float64(nrm[0, 1]), np.float64(nrm[0, 2])
+    n1x, n1y, n1z = np.float64(nrm[1, 0]), np.float64(nrm[1, 1]), np.float64(nrm[1, 2])
+    n2x, n2y, n2z = np.float64(nrm[2, 0]), np.float64(nrm[2, 1]), np.float64(nrm[2, 2])
+    ray = np.empty((9, held))
+    for r in range(held):
+        b1 = src_b[0, r]
+        b2 = src_b[1, r]
         b0 = 1.0 - b1 - b2
-        px, py, pz = _interpolate(low_pos, b0, b1, b2)
-        nx, ny, nz = _interpolate(nrm, b0, b1, b2)
+        px = b0 * p0x + b1 * p1x + b2 * p2x
+        py = b0 * p0y + b1 * p1y + b2 * p2y
+        pz = b0 * p0z + b1 * p1z + b2 * p2z
+        nx = b0 * n0x + b1 * n1x + b2 * n2x
+        ny = b0 * n0y + b1 * n1y + b2 * n2y
+        nz = b0 * n0z + b1 * n1z + b2 * n2z
         length = math.sqrt(nx * nx + ny * ny + nz * nz)
         inside = (b0 >= -_B_TOL) & (b1 >= -_B_TOL) & (b2 >= -_B_TOL)
-        good = (texel[f] >= 0) & (length > 0.0)
+        good = (src_b[2, r] > 0.0) & (length > 0.0)
         nx /= length
         ny /= length
         nz /= length
@@ -857,15 +871,16 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
         ray[3, r] = -nx
         ray[4, r] = -ny
         ray[5, r] = -nz
-        ray[6, r] = math.inf if good & inside else -1.0
-        hit_kind[f] = NOT_CAST if good and not inside else 0  # NOT_CAST: outside the prism the pairs were made for
-        cu[r] = u0 + b1 * ua + b2 * ub
-        cv[r] = v0 + b1 * va + b2 * vb
+        # -2: outside the prism the pairs were made for (NOT_CAST)
+        ray[6, r] = math.inf if good & inside else (-2.0 if good else -1.0)
+        ray[7, r] = u0 + b1 * ua + b2 * ub
+        ray[8, r] = v0 + b1 * va + b2 * vb
     for r in range(held):
+        hit_kind[f_row + r] = NOT_CAST if ray[6, r] == -2.0 else 0
         if not (ray[6, r] > 0.0):
             continue
-        ci = int(math.floor(min(max(cu[r], -_FAR), _FAR)))
-        cj = int(math.floor(min(max(cv[r], -_FAR), _FAR)))
+        ci = int(math.floor(min(max(ray[7, r], -_FAR), _FAR)))
+        cj = int(math.floor(min(max(ray[8, r], -_FAR), _FAR)))
         cell_of[r, 0] = ci
         cell_of[r, 1] = cj
         if ci >= b_lo and ci < b_hi and cj >= ra and cj < rb and slot[(cj - ra) * width + (ci - b_lo)] < 0:
