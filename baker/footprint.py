@@ -691,18 +691,20 @@ def _runs(counts: np.ndarray, parts: int | None = None) -> np.ndarray:
 
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
 def _cast(starts, tri, all_boxes, all_shapes, suitable, records, low_corners, low_normals, xy, y0, y1, gw, first, runs, bary,
-          texel, front, back, skip_back, hit_tri, hit_bary, hit_dist, hit_kind):
+          texel, front, back, skip_back, hit_tri, hit_bary, hit_dist, hit_kind, counts, largest, hist_back, hist_scale):
     """Low triangles [runs[k], runs[k + 1]) are one parallel task (a band's triangles are often one run of
-    indices: split evenly by index, one thread would get them all)."""
+    indices: split evenly by index, one thread would get them all). Each task tallies its own samples into
+    counts[k] and largest[k] (raycast._tally's counts: cast, front, back, fallback, then the histogram)."""
     for k in prange(runs.shape[0] - 1):
         for t in range(runs[k], runs[k + 1]):
             _cast_low(t, starts, tri, all_boxes, all_shapes, suitable, records, low_corners, low_normals, xy, y0, y1, gw, first,
-                      bary, texel, front, back, skip_back, hit_tri, hit_bary, hit_dist, hit_kind)
+                      bary, texel, front, back, skip_back, hit_tri, hit_bary, hit_dist, hit_kind, counts[k], largest[k:k + 1],
+                      hist_back, hist_scale)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _cast_low(t, starts, tri, all_boxes, all_shapes, suitable, records, low_corners, low_normals, xy, y0, y1, gw, first, bary,
-              texel, front, back, skip_back, hit_tri, hit_bary, hit_dist, hit_kind):
+              texel, front, back, skip_back, hit_tri, hit_bary, hit_dist, hit_kind, counts, largest, hist_back, hist_scale):
     tmax = front + back
     tol = 1e-9 * (1.0 + tmax)
     f0 = first[t]
@@ -757,7 +759,8 @@ def _cast_low(t, starts, tri, all_boxes, all_shapes, suitable, records, low_corn
             held += max(row_ib[rb - ja] - row_ia[rb - ja], 0)
             rb += 1
         _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri, records, low_corners[t], nrm,
-                    corners, bary, texel, front, tmax, tol, skip_back, hit_tri, hit_bary, hit_dist, hit_kind)
+                    corners, bary, texel, front, tmax, tol, skip_back, hit_tri, hit_bary, hit_dist, hit_kind, counts, largest,
+                    hist_back, hist_scale)
         f_row += held
         ra = rb
 
@@ -811,7 +814,8 @@ def _test_and_keep(records, h, ray, r, tmax, tol, skip_back, f_row, hit_tri, hit
 
 @njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri, records, low_pos, nrm, corners, bary,
-                texel, front, tmax, tol, skip_back, hit_tri, hit_bary, hit_dist, hit_kind):
+                texel, front, tmax, tol, skip_back, hit_tri, hit_bary, hit_dist, hit_kind, counts, largest, hist_back,
+                hist_scale):
     """Rows [ra, rb) of one low triangle: its fragments f_row .. f_row + held − 1.
 
     A sample is found by the cell its ray starts in, from its own barycentrics: a sliver piece's centroid can
@@ -915,20 +919,39 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
             if not (boxes[p, 0] <= ci and ci <= boxes[p, 1] and boxes[p, 2] <= cj and cj <= boxes[p, 3]):
                 continue
             _test_and_keep(records, tri[p_a + p], ray, r, tmax, tol, skip_back, f_row, hit_tri, hit_bary)
+    bins = counts.shape[0] - 4
     for r in range(held):
         f = f_row + r
         if ray[6, r] >= 0.0:
             hit_dist[f] = front - ray[6, r]
             if hit_tri[f] >= 0:
                 hit_kind[f] = 1
+        # the tally, as raycast._tally counts it, while the sample is at hand (a pass of its own cost 0.11 s on
+        # 39M samples); samples left to the walk are tallied after it
+        if texel[f] >= 0 and hit_kind[f] != NOT_CAST:
+            counts[0] += 1
+            if hit_kind[f] == 1:
+                d = hit_dist[f]
+                if d > 0:
+                    counts[1] += 1
+                else:
+                    counts[2] += 1
+                largest[0] = max(largest[0], abs(d))
+                x = (d + hist_back) * hist_scale
+                k = int(x) if x > 0 else 0
+                counts[4 + min(k, bins - 1)] += 1
 
 
 def cast_footprint(pairs: Pairs, records: np.ndarray, positions: np.ndarray, triangles: np.ndarray, frags,
                    low_corners: np.ndarray, low_normals: np.ndarray, corner_uvs: np.ndarray, width: int, height: int,
-                   sub: int, rows: tuple[int, int], front: float, back: float, ignore_backfaces: bool = False):
+                   sub: int, rows: tuple[int, int], front: float, back: float, ignore_backfaces: bool = False,
+                   tally: tuple[float, float, int] | None = None):
     """cast_samples' outside-in rule, without a cage, for the fragments that `fragment(corner_uvs, width, height,
     sub, rows)` returned (all of them, in its order). Returns (triangle or -1, barycentrics, signed distance,
-    kind: 0 miss, 1 hit, NOT_CAST for the samples of low triangles left to the walk)."""
+    kind: 0 miss, 1 hit, NOT_CAST for the samples of low triangles left to the walk).
+
+    tally: (back, span, bins) of raycast.tally_hits; then a fifth item, what tally_hits would return over the
+    samples cast here (those with texel >= 0 and a kind other than NOT_CAST), counted as they are cast."""
     positions, triangles = _high(positions, triangles)
     if records.shape != (len(triangles), 12):
         raise ValueError("records must have one row of 12 per high triangle")
@@ -961,7 +984,15 @@ def cast_footprint(pairs: Pairs, records: np.ndarray, positions: np.ndarray, tri
                np.empty((tables, len(positions)), np.int32), pairs.boxes, pairs.shapes)
         pairs.boxes_key = key
     runs = _runs(np.diff(first))
+    hist_back, span, bins = tally if tally is not None else (0.0, 1.0, 1)
+    counts = np.zeros((len(runs) - 1, 4 + int(bins)), np.int64)
+    largest = np.zeros(len(runs) - 1, np.float32)
     _cast(pairs.starts, pairs.tri, pairs.boxes, pairs.shapes, pairs.suitable, records, low_corners, low_normals, xy, rows[0] * sub,
           rows[1] * sub, width * sub, first, runs, frags.bary, frags.texel, float(front), float(back),
-          bool(ignore_backfaces), hit_tri, hit_bary, hit_dist, hit_kind)
-    return hit_tri, hit_bary, hit_dist, hit_kind
+          bool(ignore_backfaces), hit_tri, hit_bary, hit_dist, hit_kind, counts, largest, np.float32(hist_back),
+          np.float32(bins / span))
+    if tally is None:
+        return hit_tri, hit_bary, hit_dist, hit_kind
+    totals = counts.sum(axis=0)
+    return (hit_tri, hit_bary, hit_dist, hit_kind,
+            (tuple(int(c) for c in totals[:4]), float(largest.max(initial=0.0)), totals[4:]))

@@ -23,7 +23,10 @@ from .settings import BakeSettings, default_distance
 Progress = Callable[[str, float], None]  # (stage name, fraction of the whole bake 0..1)
 CancelCheck = Callable[[], bool]  # returns True when the bake should stop; bake raises baker.errors.Canceled
 
-MAX_FRAGMENTS_PER_BAND = 1 << 22  # about 100 MB of fragment, hit and value arrays per band
+# About 200 MB of fragment, hit and value arrays per band, but MAX_BAND_BYTES caps a band first. Each band costs
+# a pass over its triangles' rows and pairs: a 16-sample Spot 2048² bake took 1.89 s in 11 bands of 2**22 and 1.79 s
+# in 6 (in-process, best of 4).
+MAX_FRAGMENTS_PER_BAND = 1 << 23
 # A one-shot `meshbake bake` bakes in smaller bands, for a lower peak: Spot 2048² peaked at 476 MiB in one band and
 # 330 MiB in three, Spot 4096² at 686 and 368 MiB, in the same time within this machine's noise. A process that
 # keeps its heap for the next bake (keep_freed_memory: the daemon, workers) pays per band instead (measured: a
@@ -306,7 +309,7 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
                 with prof.stage("RayCastFootprint", len(frags)):
                     footprint_hits = _cast_by_footprint(pairs, records, high, walk_grid, frags, low, low_corners,
                                                         low_normals, width, height, sub, (fresh, b), front, back,
-                                                        settings)
+                                                        settings, tally)
             for start in range(0, len(frags), CHUNK):
                 check_cancel()
                 part = _slice(frags, start, start + CHUNK)
@@ -324,7 +327,8 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
                             hit_tri, hit_bary, hit_dist, hit_kind = cast_grouped(
                                 plan, group_grids, settings.rays, part, low_corners, low_normals, cage_corners,
                                 front, back, settings.ignore_backfaces, high_corners)
-                tally.add(part.texel, fresh * width, b * width, hit_kind, hit_dist)
+                if footprint_hits is None:  # the footprint tallies as it casts
+                    tally.add(part.texel, fresh * width, b * width, hit_kind, hit_dist)
                 with prof.stage("ShadeNormals", len(part)):
                     shade_normals(hit_tri, hit_bary, part, high_normals, low_normals, tangents, signs,
                                   settings.space, settings.bitangent == "per-vertex", settings.green_up,
@@ -414,14 +418,17 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
 
 def _cast_by_footprint(pairs, records, high: Mesh, walk_grid, frags, low: Mesh, low_corners, low_normals,
                        width: int, height: int, sub: int, rows: tuple[int, int], front: float, back: float,
-                       settings: BakeSettings):
+                       settings: BakeSettings, tally: "RayTally"):
     """One band's hits by footprint; the samples of the low triangles it leaves (kind NOT_CAST) by the walk, on
-    the grid that walk_grid() returns."""
+    the grid that walk_grid() returns. All of them are added to the tally (every fragment of the band is in its
+    rows)."""
     from .footprint import NOT_CAST, cast_footprint
-    from .raycast import cast_samples
+    from .raycast import cast_samples, tally_hits
 
-    hits = cast_footprint(pairs, records, high.positions, high.triangles, frags, low_corners, low_normals,
-                          low.corner_uvs, width, height, sub, rows, front, back, settings.ignore_backfaces)
+    *hits, cast_here = cast_footprint(pairs, records, high.positions, high.triangles, frags, low_corners, low_normals,
+                                      low.corner_uvs, width, height, sub, rows, front, back, settings.ignore_backfaces,
+                                      tally=(back, front + back, tally.BINS))
+    tally.add_totals(*cast_here)
     left = np.flatnonzero(hits[3] == NOT_CAST)
     if len(left):
         part = type(frags)(frags.texel[left], frags.area[left], frags.triangle[left], frags.bary[left])
@@ -429,6 +436,8 @@ def _cast_by_footprint(pairs, records, high: Mesh, walk_grid, frags, low: Mesh, 
                               settings.ignore_backfaces)
         for whole, some in zip(hits, walked):
             whole[left] = some
+        tally.add_totals(*tally_hits(part.texel, 0, width * height, walked[3], walked[2], back, front + back,
+                                     tally.BINS))
     return hits
 
 
@@ -454,8 +463,11 @@ class RayTally:
         not counted)."""
         from .raycast import tally_hits
 
-        (cast, front, back, fallback), largest, histogram = tally_hits(
-            texel, lo, hi, kind, distance, self.back, self.front + self.back, self.BINS)
+        self.add_totals(*tally_hits(texel, lo, hi, kind, distance, self.back, self.front + self.back, self.BINS))
+
+    def add_totals(self, counts: tuple[int, int, int, int], largest: float, histogram: np.ndarray) -> None:
+        """Add what raycast.tally_hits returns: (cast, front, back, fallback), largest |d|, histogram."""
+        cast, front, back, fallback = counts
         self.cast += cast
         self.front_hits += front
         self.back_hits += back

@@ -6,7 +6,7 @@ from baker.footprint import NOT_CAST, cast_footprint, pair_triangles
 from baker.fragment import fragment, texel_coordinates
 from baker.mesh import Mesh, smooth_normals
 from baker.pipeline import bake
-from baker.raycast import cast_samples, mesh_records
+from baker.raycast import cast_samples, mesh_records, tally_hits
 from baker.settings import BakeSettings
 from baker.voxelize import voxelize
 from tests.baker.test_rays import icosphere, uv_sphere
@@ -128,7 +128,33 @@ def test_low_triangles_whose_normals_turn_away_are_left_to_the_walk(sphere_pair)
     assert by_default.report["cast"] == {"method": "footprint", "pairs": len(pairs), "low_triangles_walked": 1}
     assert walked.report["cast"] == {"method": "walk"}
     assert by_default.report["rays"]["misses"] == 0 == walked.report["rays"]["misses"]
+    # counts and distances as the walk's bake tallies them, though the footprint tallies while it casts
+    assert by_default.report["rays"] == walked.report["rays"]
     np.testing.assert_array_equal(by_default.images["normal"], walked.images["normal"])
+
+
+@pytest.mark.parametrize("front,back,flip", [(0.08, 0.08, False), (0.03, 0.12, False), (0.08, 0.08, True)])
+def test_the_tally_while_casting_is_tally_hits_over_the_hits(sphere_pair, front, back, flip):
+    """cast_footprint(tally=...) counts what raycast.tally_hits counts over its own hits, samples left to the
+    walk (a low triangle with a flipped corner normal) and zero-area pieces excluded."""
+    low, high = sphere_pair
+    if flip:
+        normals = low.corner_normals.copy()
+        normals[5, 0] *= -1
+        low = Mesh(low.positions, low.triangles, normals, low.corner_uvs)
+    frags = fragment(low.corner_uvs, 64, 64, 2, (0, 64))
+    lc, ln = low_arrays(low)
+    pairs = pair_triangles(lc, ln, high.positions, high.triangles, front, back)
+    tri, bary, dist, kind, (counts, largest, hist) = cast_footprint(
+        pairs, mesh_records(high.positions, high.triangles), high.positions, high.triangles, frags, lc, ln,
+        low.corner_uvs, 64, 64, 2, (0, 64), front, back, tally=(back, front + back, 24))
+    assert (kind == NOT_CAST).any() == flip and (frags.texel < 0).any()
+    cast = kind != NOT_CAST
+    want_counts, want_largest, want_hist = tally_hits(frags.texel[cast], 0, 64 * 64, kind[cast], dist[cast], back,
+                                                      front + back, 24)
+    assert counts == want_counts and want_counts[1] > 0 and want_counts[2] > 0
+    assert largest == want_largest
+    np.testing.assert_array_equal(hist, want_hist)
 
 
 def test_a_two_triangle_quad_in_several_blocks():
