@@ -802,17 +802,6 @@ def _test(records, h, ray, r, tmax, tol, skip_back):
 
 
 @njit(cache=True, nogil=True, inline="always", error_model="numpy")
-def _test_and_keep(records, h, ray, r, tmax, tol, skip_back, f_row, hit_tri, hit_bary):
-    """`_test`, and a hit kept as held ray r's best so far."""
-    hit, t_hit, h1, h2 = _test(records, h, ray, r, tmax, tol, skip_back)
-    if hit:
-        ray[6, r] = t_hit
-        hit_tri[f_row + r] = h
-        hit_bary[f_row + r, 0] = h1
-        hit_bary[f_row + r, 1] = h2
-
-
-@njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri, records, low_pos, nrm, corners, bary,
                 texel, front, tmax, tol, skip_back, hit_tri, hit_bary, hit_dist, hit_kind, counts, largest, hist_back,
                 hist_scale):
@@ -820,7 +809,10 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
 
     A sample is found by the cell its ray starts in, from its own barycentrics: a sliver piece's centroid can
     lie cells away from its texel, and float32 barycentrics a hair outside it. The few samples whose cell is
-    outside this block's, or taken, are tested on their own against every box that holds their cell."""
+    not the one fragment enumerated them in are tested on their own against every box that holds their cell.
+    The others are held in fragment's order, so a pair's row of cells is a run of samples, tested without
+    branches (the Spot and sphere casts measured 2% and 4% faster than with a table from cells to samples and
+    a test that returned early)."""
     if held == 0:
         return
     b_lo = 1 << 62
@@ -829,8 +821,6 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
         if row_ib[j - ja] > row_ia[j - ja]:
             b_lo = min(b_lo, row_ia[j - ja])
             b_hi = max(b_hi, row_ib[j - ja])
-    width = b_hi - b_lo
-    slot = np.full((rb - ra) * width, -1, np.int32)  # cell -> held sample
     cell_of = np.empty((held, 2), np.int64)  # each sample's (column, row)
     strays = np.empty(held, np.int32)
     n_strays = 0
@@ -838,8 +828,8 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
     ua, va = corners[1, 0] - u0, corners[1, 1] - v0
     ub, vb = corners[2, 0] - u0, corners[2, 1] - v0
     # the rays as the walk sets them up (raycast._cast_samples); best t in row 6, -1 where there is no ray; the
-    # start's cell coordinates in rows 7 and 8. Gathered first, then set up from local arrays and the corners
-    # held in scalars: that loop vectorises.
+    # start's cell coordinates in rows 7 and 8; the best triangle (-1: none yet) and its barycentrics in rows 9
+    # to 11. Gathered first, then set up from local arrays and the corners held in scalars: that loop vectorises.
     src_b = np.empty((3, held))
     for r in range(held):
         f = f_row + r
@@ -852,7 +842,7 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
     n0x, n0y, n0z = np.float64(nrm[0, 0]), np.float64(nrm[0, 1]), np.float64(nrm[0, 2])
     n1x, n1y, n1z = np.float64(nrm[1, 0]), np.float64(nrm[1, 1]), np.float64(nrm[1, 2])
     n2x, n2y, n2z = np.float64(nrm[2, 0]), np.float64(nrm[2, 1]), np.float64(nrm[2, 2])
-    ray = np.empty((9, held))
+    ray = np.empty((12, held))
     for r in range(held):
         b1 = src_b[0, r]
         b2 = src_b[1, r]
@@ -879,19 +869,32 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
         ray[6, r] = math.inf if good & inside else (-2.0 if good else -1.0)
         ray[7, r] = u0 + b1 * ua + b2 * ub
         ray[8, r] = v0 + b1 * va + b2 * vb
-    for r in range(held):
-        hit_kind[f_row + r] = NOT_CAST if ray[6, r] == -2.0 else 0
-        if not (ray[6, r] > 0.0):
-            continue
-        ci = int(math.floor(min(max(ray[7, r], -_FAR), _FAR)))
-        cj = int(math.floor(min(max(ray[8, r], -_FAR), _FAR)))
-        cell_of[r, 0] = ci
-        cell_of[r, 1] = cj
-        if ci >= b_lo and ci < b_hi and cj >= ra and cj < rb and slot[(cj - ra) * width + (ci - b_lo)] < 0:
-            slot[(cj - ra) * width + (ci - b_lo)] = r
-        else:
-            strays[n_strays] = r
-            n_strays += 1
+        ray[9, r] = -1.0
+        ray[10, r] = 0.0
+        ray[11, r] = 0.0
+    # Sample r is the fragment of its row's cell in fragment's order (row_first: the first of each row), and
+    # its ray starts in that cell unless it is a sliver piece whose centroid lies elsewhere: such strays are
+    # tested on their own, after the rows, against every box that holds their cell (their best is −1 until then).
+    row_first = np.empty(rb - ra, np.int64)
+    next_r = 0
+    for j in range(ra, rb):
+        row_first[j - ra] = next_r
+        next_r += max(row_ib[j - ja] - row_ia[j - ja], 0)
+    for j in range(ra, rb):
+        ia = row_ia[j - ja]
+        for r in range(row_first[j - ra], row_first[j - ra] + max(row_ib[j - ja] - ia, 0)):
+            hit_kind[f_row + r] = NOT_CAST if ray[6, r] == -2.0 else 0
+            if not (ray[6, r] > 0.0):
+                ray[6, r] = -1.0
+                continue
+            ci = int(math.floor(min(max(ray[7, r], -_FAR), _FAR)))
+            cj = int(math.floor(min(max(ray[8, r], -_FAR), _FAR)))
+            cell_of[r, 0] = ci
+            cell_of[r, 1] = cj
+            if not (cj == j and ci == ia + (r - row_first[j - ra])):
+                strays[n_strays] = r
+                n_strays += 1
+                ray[6, r] = -1.0
     # A ray that has hit the surface above a high triangle wholly below L's plane cannot reach it (t ≥ front −
     # top) and skips the test. (Testing those triangles last measured no faster, and changes which of two
     # triangles that share an edge wins a tie.)
@@ -904,27 +907,62 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
             continue
         h = tri[p_a + p]
         t_least = front - np.float64(shapes[p, 8])  # −inf where H's top is above the plane
+        rnx, rny, rnz = records[h, R_NX], records[h, R_NY], records[h, R_NZ]
+        v0x, v0y, v0z = records[h, R_V0X], records[h, R_V0Y], records[h, R_V0Z]
+        e1x, e1y, e1z = records[h, R_E1X], records[h, R_E1Y], records[h, R_E1Z]
+        e2x, e2y, e2z = records[h, R_E2X], records[h, R_E2Y], records[h, R_E2Z]
+        hf = np.float64(h)
         for j in range(r_lo, r_hi + 1):
             ia, ib = _span(shapes[p], j - boxes[p, 2])
-            for i in range(max(c_lo, boxes[p, 0] + ia), min(c_hi, boxes[p, 0] + ib) + 1):
-                r = slot[(j - ra) * width + (i - b_lo)]
-                if r < 0 or ray[6, r] < t_least:
-                    continue
-                _test_and_keep(records, h, ray, r, tmax, tol, skip_back, f_row, hit_tri, hit_bary)
+            first_col = row_ia[j - ja]
+            lo = max(c_lo, boxes[p, 0] + ia, first_col)
+            hi = min(c_hi, boxes[p, 0] + ib, row_ib[j - ja] - 1)
+            shift = row_first[j - ra] - first_col
+            for r in range(lo + shift, hi + shift + 1):
+                # _test without branches: a ray keeps its best unless this triangle is nearer
+                best = ray[6, r]
+                dx, dy, dz = ray[3, r], ray[4, r], ray[5, r]
+                wx, wy, wz = ray[0, r] - v0x, ray[1, r] - v0y, ray[2, r] - v0z
+                den = rnx * dx + rny * dy + rnz * dz
+                num = -(rnx * wx + rny * wy + rnz * wz)
+                flip = -1.0 if den < 0.0 else 1.0
+                den *= flip
+                num *= flip
+                b1 = den * (e1x * wx + e1y * wy + e1z * wz) + num * (e1x * dx + e1y * dy + e1z * dz)
+                b2 = den * (e2x * wx + e2y * wy + e2z * wz) + num * (e2x * dx + e2y * dy + e2z * dz)
+                eps = _BARY_EPS * den
+                ok = ((best >= 0.0) & (not (best < t_least)) & (den > 0.0) & (num >= -tol * den) & (num <= (tmax + tol) * den)
+                      & (num < best * den) & (b1 >= -eps) & (b2 >= -eps) & (b1 + b2 <= den + eps))
+                if skip_back:
+                    ok = ok & (rnx * dx + rny * dy + rnz * dz <= 0.0)  # −d is the low normal
+                inv = 1.0 / den
+                ray[6, r] = max(num * inv, 0.0) if ok else best
+                ray[9, r] = hf if ok else ray[9, r]
+                ray[10, r] = b1 * inv if ok else ray[10, r]
+                ray[11, r] = b2 * inv if ok else ray[11, r]
     for k in range(n_strays):
         r = strays[k]
+        ray[6, r] = math.inf
         ci = cell_of[r, 0]
         cj = cell_of[r, 1]
         for p in range(boxes.shape[0]):
             if not (boxes[p, 0] <= ci and ci <= boxes[p, 1] and boxes[p, 2] <= cj and cj <= boxes[p, 3]):
                 continue
-            _test_and_keep(records, tri[p_a + p], ray, r, tmax, tol, skip_back, f_row, hit_tri, hit_bary)
+            hit, t_hit, h1, h2 = _test(records, tri[p_a + p], ray, r, tmax, tol, skip_back)
+            if hit:
+                ray[6, r] = t_hit
+                ray[9, r] = tri[p_a + p]
+                ray[10, r] = h1
+                ray[11, r] = h2
     bins = counts.shape[0] - 4
     for r in range(held):
         f = f_row + r
         if ray[6, r] >= 0.0:
             hit_dist[f] = front - ray[6, r]
-            if hit_tri[f] >= 0:
+            if ray[9, r] >= 0.0:
+                hit_tri[f] = np.int32(ray[9, r])
+                hit_bary[f, 0] = ray[10, r]
+                hit_bary[f, 1] = ray[11, r]
                 hit_kind[f] = 1
         # the tally, as raycast._tally counts it, while the sample is at hand (a pass of its own cost 0.11 s on
         # 39M samples); samples left to the walk are tallied after it
