@@ -220,8 +220,9 @@ def acceptance(by_case: dict) -> list[str]:
         cold = sixteen["median_s"] / one["median_s"]
         warm = (sixteen["warm_median_s"] / one["warm_median_s"] if one["warm_median_s"] and sixteen["warm_median_s"]
                 else None)
+        met = [name for name, ratio in (("cold", cold), ("warm", warm)) if ratio and ratio <= SAMPLES_BOUND]
         lines.append(f"target 16 samples: at most {SAMPLES_BOUND}x one sample: cold {cold:.2f}x"
-                     + (f", warm {warm:.2f}x" if warm else "") + f" ({verdict(cold <= SAMPLES_BOUND)} cold)")
+                     + (f", warm {warm:.2f}x" if warm else "") + (f" (met {' and '.join(met)})" if met else " (not met)"))
     for case, mib in MEMORY_TARGETS:
         row = by_case.get(case)
         if row:
