@@ -23,10 +23,9 @@ from .settings import BakeSettings, default_distance
 Progress = Callable[[str, float], None]  # (stage name, fraction of the whole bake 0..1)
 CancelCheck = Callable[[], bool]  # returns True when the bake should stop; bake raises baker.errors.Canceled
 
-# About 200 MB of fragment, hit and value arrays per band, but MAX_BAND_BYTES caps a band first. Each band costs
-# a pass over its triangles' rows and pairs: a 16-sample Spot 2048² bake took 1.64 and 1.67 s in 11 bands of 2**22,
-# 1.55 and 1.60 s in 6 (in-process, best of 4 each, interleaved).
-MAX_FRAGMENTS_PER_BAND = 1 << 23
+# About 100 MB of fragment, hit and value arrays per band. Twice that measured 0.05 to 0.1 s faster on a 16-sample
+# Spot 2048² bake (6 bands instead of 11) but peaked at 1209 MiB instead of 843: not worth a worker's memory.
+MAX_FRAGMENTS_PER_BAND = 1 << 22
 # A one-shot `meshbake bake` bakes in smaller bands, for a lower peak: Spot 2048² peaked at 476 MiB in one band and
 # 330 MiB in three, Spot 4096² at 686 and 368 MiB, in the same time within this machine's noise. A process that
 # keeps its heap for the next bake (keep_freed_memory: the daemon, workers) pays per band instead (measured: a
