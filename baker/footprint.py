@@ -690,21 +690,23 @@ def _runs(counts: np.ndarray, parts: int | None = None) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
-def _cast(starts, tri, all_boxes, all_shapes, suitable, records, low_corners, low_normals, xy, y0, y1, gw, first, runs, bary,
-          texel, front, back, skip_back, hit_tri, hit_bary, hit_dist, hit_kind, counts, largest, hist_back, hist_scale):
+def _cast(starts, tri, all_boxes, all_shapes, suitable, records, low_corners, low_normals, xy, y0, y1, gw, first,
+          runs, bary, texel, front, back, skip_back, hit_tri, hit_bary, hit_dist, hit_kind, counts, largest,
+          hist_back, hist_scale):
     """Low triangles [runs[k], runs[k + 1]) are one parallel task (a band's triangles are often one run of
     indices: split evenly by index, one thread would get them all). Each task tallies its own samples into
     counts[k] and largest[k] (raycast._tally's counts: cast, front, back, fallback, then the histogram)."""
     for k in prange(runs.shape[0] - 1):
         for t in range(runs[k], runs[k + 1]):
-            _cast_low(t, starts, tri, all_boxes, all_shapes, suitable, records, low_corners, low_normals, xy, y0, y1, gw, first,
-                      bary, texel, front, back, skip_back, hit_tri, hit_bary, hit_dist, hit_kind, counts[k], largest[k:k + 1],
-                      hist_back, hist_scale)
+            _cast_low(t, starts, tri, all_boxes, all_shapes, suitable, records, low_corners, low_normals, xy, y0, y1,
+                      gw, first, bary, texel, front, back, skip_back, hit_tri, hit_bary, hit_dist, hit_kind, counts[k],
+                      largest[k:k + 1], hist_back, hist_scale)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _cast_low(t, starts, tri, all_boxes, all_shapes, suitable, records, low_corners, low_normals, xy, y0, y1, gw, first, bary,
-              texel, front, back, skip_back, hit_tri, hit_bary, hit_dist, hit_kind, counts, largest, hist_back, hist_scale):
+def _cast_low(t, starts, tri, all_boxes, all_shapes, suitable, records, low_corners, low_normals, xy, y0, y1, gw, first,
+              bary, texel, front, back, skip_back, hit_tri, hit_bary, hit_dist, hit_kind, counts, largest, hist_back,
+              hist_scale):
     tmax = front + back
     tol = 1e-9 * (1.0 + tmax)
     f0 = first[t]
@@ -759,8 +761,8 @@ def _cast_low(t, starts, tri, all_boxes, all_shapes, suitable, records, low_corn
             held += max(row_ib[rb - ja] - row_ia[rb - ja], 0)
             rb += 1
         _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri, records, low_corners[t], nrm,
-                    corners, bary, texel, front, tmax, tol, skip_back, hit_tri, hit_bary, hit_dist, hit_kind, counts, largest,
-                    hist_back, hist_scale)
+                    corners, bary, texel, front, tmax, tol, skip_back, hit_tri, hit_bary, hit_dist, hit_kind, counts,
+                    largest, hist_back, hist_scale)
         f_row += held
         ra = rb
 
@@ -931,8 +933,9 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
                 b1 = den * (e1x * wx + e1y * wy + e1z * wz) + num * (e1x * dx + e1y * dy + e1z * dz)
                 b2 = den * (e2x * wx + e2y * wy + e2z * wz) + num * (e2x * dx + e2y * dy + e2z * dz)
                 eps = _BARY_EPS * den
-                ok = ((best >= 0.0) & (not (best < t_least)) & (den > 0.0) & (num >= -tol * den) & (num <= (tmax + tol) * den)
-                      & (num < best * den) & (b1 >= -eps) & (b2 >= -eps) & (b1 + b2 <= den + eps))
+                ok = ((best >= 0.0) & (not (best < t_least)) & (den > 0.0) & (num >= -tol * den)
+                      & (num <= (tmax + tol) * den) & (num < best * den) & (b1 >= -eps) & (b2 >= -eps)
+                      & (b1 + b2 <= den + eps))
                 if skip_back:
                     ok = ok & (rnx * dx + rny * dy + rnz * dz <= 0.0)  # −d is the low normal
                 inv = 1.0 / den
@@ -1025,8 +1028,8 @@ def cast_footprint(pairs: Pairs, records: np.ndarray, positions: np.ndarray, tri
     hist_back, span, bins = tally if tally is not None else (0.0, 1.0, 1)
     counts = np.zeros((len(runs) - 1, 4 + int(bins)), np.int64)
     largest = np.zeros(len(runs) - 1, np.float32)
-    _cast(pairs.starts, pairs.tri, pairs.boxes, pairs.shapes, pairs.suitable, records, low_corners, low_normals, xy, rows[0] * sub,
-          rows[1] * sub, width * sub, first, runs, frags.bary, frags.texel, float(front), float(back),
+    _cast(pairs.starts, pairs.tri, pairs.boxes, pairs.shapes, pairs.suitable, records, low_corners, low_normals, xy,
+          rows[0] * sub, rows[1] * sub, width * sub, first, runs, frags.bary, frags.texel, float(front), float(back),
           bool(ignore_backfaces), hit_tri, hit_bary, hit_dist, hit_kind, counts, largest, np.float32(hist_back),
           np.float32(bins / span))
     if tally is None:

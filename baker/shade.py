@@ -41,7 +41,8 @@ def _shade_normals(hit_tri, hit_bary, frag_tri, frag_bary, high_nrm, low_nrm, lo
         m = min(_BLOCK, n - a)
         # rows of hn: the high normal (0-2) and the weight (3): 0 for a miss or a high normal without length;
         # of g, the low frame: tangent (0-2), bitangent sign (3), normal (4-6). The frame and the solve are in
-        # float32, twice the lanes (measured 1.5x); the high normal stays float64, as object space stores it.
+        # float32, twice the lanes (8.4 against 10.3 ns a sample); the high normal is blended in float64, as
+        # object space stores it.
         hn = np.empty((4, _BLOCK))
         g = np.empty((7, _BLOCK), np.float32)
         for r in range(m):

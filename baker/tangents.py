@@ -144,8 +144,8 @@ def _encode_one(nx, ny, nz, tx, ty, tz, bx, by, bz, sx, sy, sz):
 
 @njit(cache=True, nogil=True, inline="always")
 def _encode_one32(nx, ny, nz, tx, ty, tz, bx, by, bz, sx, sy, sz):
-    """`_encode_one` in float32, for unit-length n, t and s: twice the lanes where it vectorises (`shade`: 1.5x
-    faster), within 3e-7 of float64, far below a 16-bit PNG's step."""
+    """`_encode_one` in float32, for n, t and s of about unit length: twice the lanes where it vectorises
+    (`shade`), within 3e-7 of float64, far below a 16-bit PNG's step."""
     return _encode_as(_as_float32, nx, ny, nz, tx, ty, tz, bx, by, bz, sx, sy, sz)
 
 
