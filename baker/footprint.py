@@ -920,29 +920,37 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
             lo = max(c_lo, boxes[p, 0] + ia, first_col)
             hi = min(c_hi, boxes[p, 0] + ib, row_ib[j - ja] - 1)
             shift = row_first[j - ra] - first_col
-            for r in range(lo + shift, hi + shift + 1):
-                # _test without branches: a ray keeps its best unless this triangle is nearer
+            for r0 in range(lo + shift, hi + shift + 1):
+                # _test without branches, so that the loop vectorises: a ray keeps its best unless this triangle
+                # is nearer. Each entry is read before any store, every value is computed before it is chosen,
+                # and the index is unsigned: numba's select for negative indices, and loads behind a choice, kept
+                # LLVM from vectorising (measured: tests 25 to 30% faster, the same hits bit for bit)
+                r = np.uint64(r0)
                 best = ray[6, r]
+                h_old = ray[9, r]
+                c1_old = ray[10, r]
+                c2_old = ray[11, r]
                 dx, dy, dz = ray[3, r], ray[4, r], ray[5, r]
                 wx, wy, wz = ray[0, r] - v0x, ray[1, r] - v0y, ray[2, r] - v0z
-                den = rnx * dx + rny * dy + rnz * dz
+                facing = rnx * dx + rny * dy + rnz * dz
+                den = abs(facing)
                 num = -(rnx * wx + rny * wy + rnz * wz)
-                flip = -1.0 if den < 0.0 else 1.0
-                den *= flip
-                num *= flip
+                num = num if facing >= 0.0 else -num
                 b1 = den * (e1x * wx + e1y * wy + e1z * wz) + num * (e1x * dx + e1y * dy + e1z * dz)
                 b2 = den * (e2x * wx + e2y * wy + e2z * wz) + num * (e2x * dx + e2y * dy + e2z * dz)
                 eps = _BARY_EPS * den
                 ok = ((best >= 0.0) & (not (best < t_least)) & (den > 0.0) & (num >= -tol * den)
                       & (num <= (tmax + tol) * den) & (num < best * den) & (b1 >= -eps) & (b2 >= -eps)
-                      & (b1 + b2 <= den + eps))
-                if skip_back:
-                    ok = ok & (rnx * dx + rny * dy + rnz * dz <= 0.0)  # −d is the low normal
+                      & (b1 + b2 <= den + eps) & ((facing <= 0.0) | (not skip_back)))  # −d is the low normal
                 inv = 1.0 / den
-                ray[6, r] = max(num * inv, 0.0) if ok else best
-                ray[9, r] = hf if ok else ray[9, r]
-                ray[10, r] = b1 * inv if ok else ray[10, r]
-                ray[11, r] = b2 * inv if ok else ray[11, r]
+                t_new = num * inv
+                t_new = t_new if t_new > 0.0 else 0.0
+                c1_new = b1 * inv
+                c2_new = b2 * inv
+                ray[6, r] = t_new if ok else best
+                ray[9, r] = hf if ok else h_old
+                ray[10, r] = c1_new if ok else c1_old
+                ray[11, r] = c2_new if ok else c2_old
     for k in range(n_strays):
         r = strays[k]
         ray[6, r] = math.inf
