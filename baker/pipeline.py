@@ -176,7 +176,7 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
     from .maps import REGISTRY, Hits, SampleContext, accumulated
     from .raycast import cast_samples
     from .report import Profile
-    from .shade import shade_normals
+    from .shade import shade_groups, shade_normals
     from .voxelize import voxelize
 
     prof = Profile()
@@ -279,7 +279,9 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
     # each (measured at about 1 GB/s here), refilling them in place far less.
     most = max((min(height, r1 + halo) - max(0, r0 - halo)) * width for r0, r1 in bands)
     band_buffer, band_coverage = new_buffer(most, len(aux))
-    value_store = np.empty((0, channels), np.float32)
+    sample_channels = channels if sub == 1 else channels - 4
+    value_store = np.empty((0, sample_channels), np.float32)
+    hit_store = (np.empty(0, np.int32), np.empty((0, 2), np.float32))
 
     def keep(name: str, band_image: np.ndarray, r0: int, r1: int, a: int) -> None:
         if sink is not None and sink.wants(name):
@@ -299,9 +301,13 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
             with prof.stage("FragmentTriangle", low.triangle_count):
                 frags = fragment(low.corner_uvs, width, height, sub, (fresh, b))
             fragments_total += len(frags)
-            if len(value_store) < len(frags):
-                value_store = np.empty((int(len(frags) * 1.1) + 1, channels), np.float32)
+            # per sample: every channel at one sample, only the other maps' channels when supersampled
+            if len(value_store) < len(frags) and (sub == 1 or aux):
+                value_store = np.empty((int(len(frags) * 1.1) + 1, sample_channels), np.float32)
             values = value_store[:len(frags)]
+            if sub > 1 and pairs is None and len(hit_store[0]) < len(frags):  # the band's hits, for shade_groups
+                room = int(len(frags) * 1.1) + 1
+                hit_store = (np.empty(room, np.int32), np.empty((room, 2), np.float32))
             footprint_hits = None
             if pairs is not None:
                 check_cancel()
@@ -328,29 +334,38 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
                                 front, back, settings.ignore_backfaces, high_corners)
                 if footprint_hits is None:  # the footprint tallies as it casts
                     tally.add(part.texel, fresh * width, b * width, hit_kind, hit_dist)
-                with prof.stage("ShadeNormals", len(part)):
-                    shade_normals(hit_tri, hit_bary, part, high_normals, low_normals, tangents, signs,
-                                  settings.space, settings.bitangent == "per-vertex", settings.green_up,
-                                  values[start:start + CHUNK])
+                if sub == 1:
+                    with prof.stage("ShadeNormals", len(part)):
+                        shade_normals(hit_tri, hit_bary, part, high_normals, low_normals, tangents, signs,
+                                      settings.space, settings.bitangent == "per-vertex", settings.green_up,
+                                      values[start:start + CHUNK])
+                elif footprint_hits is None:
+                    hit_store[0][start:start + len(part)] = hit_tri
+                    hit_store[1][start:start + len(part)] = hit_bary
                 hits_part = Hits(hit_tri, hit_bary, hit_dist)
                 for k, spec in enumerate(aux):
                     with prof.stage("Sample:" + spec.name, len(part)):
-                        c = 4 + 3 * k
+                        c = (4 if sub == 1 else 0) + 3 * k
                         spec.sampler(ctx, part, hits_part, values[start:start + CHUNK, c:c + 3])
                 done = (band_index + (start + len(part)) / max(len(frags), 1)) / len(bands)
                 report_progress("raycast", 0.05 + 0.8 * done)
-            buffer, coverage = band_buffer[:(b - a) * width], band_coverage[:(b - a) * width]
-            kept = (fresh - a) * width  # rows [a, fresh), moved up from the last window (numpy copes with overlap)
-            if kept:
-                buffer[:kept] = band_buffer[(a - window_start) * width:(fresh - window_start) * width]
-                coverage[:kept] = band_coverage[(a - window_start) * width:(fresh - window_start) * width]
-            if band_index > 0:
-                buffer[kept:].fill(0.0)
-                coverage[kept:].fill(0.0)
+            if sub > 1:  # each (low triangle, texel) group of samples summed, then shaded once
+                band_hits = footprint_hits if footprint_hits is not None else hit_store
+                with prof.stage("ShadeNormals", len(frags)):
+                    items, item_values = shade_groups(
+                        band_hits[0][:len(frags)], band_hits[1][:len(frags)], frags, values, low.corner_uvs,
+                        width, height, (fresh, b), high_normals, low_normals, tangents, signs, settings.space,
+                        settings.bitangent == "per-vertex", settings.green_up)
+                del band_hits
+            else:
+                items, item_values = frags, values
+            del frags, values, footprint_hits
+            buffer, coverage = _band_window(band_buffer, band_coverage, a, b, fresh, window_start, width,
+                                            band_index == 0)
             cast_end, window_start = b, a
-            with prof.stage("Accumulate", len(frags)):
-                accumulate(frags, values, buffer, coverage, first_texel=a * width)
-            del frags, values
+            with prof.stage("Accumulate", len(items)):
+                accumulate(items, item_values, buffer, coverage, first_texel=a * width)
+            del items, item_values
             with prof.stage("ConvertTo32BitNormalized", 1):
                 encoded, band_covered = resolve_normals(buffer, background)
                 encoded = encoded.reshape(b - a, width, 3)
@@ -413,6 +428,21 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
     if settings.space == "tangent":
         return BakeResult(images, report, low, tangents, signs)
     return BakeResult(images, report)
+
+
+def _band_window(band_buffer, band_coverage, a: int, b: int, fresh: int, window_start: int, width: int,
+                 first_band: bool):
+    """The accumulation buffer and coverage of rows [a, b): rows [a, fresh) moved up from the last window
+    (numpy copes with the overlap), the others cleared."""
+    buffer, coverage = band_buffer[:(b - a) * width], band_coverage[:(b - a) * width]
+    kept = (fresh - a) * width
+    if kept:
+        buffer[:kept] = band_buffer[(a - window_start) * width:(fresh - window_start) * width]
+        coverage[:kept] = band_coverage[(a - window_start) * width:(fresh - window_start) * width]
+    if not first_band:
+        buffer[kept:].fill(0.0)
+        coverage[kept:].fill(0.0)
+    return buffer, coverage
 
 
 def _cast_by_footprint(pairs, records, high: Mesh, walk_grid, frags, low: Mesh, low_corners, low_normals,

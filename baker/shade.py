@@ -7,11 +7,12 @@ exact inverse of [T B N], then normalise.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, prange
+from numba import get_num_threads, njit, prange
 
-from .tangents import _bitangent_one, _encode_one32
+from .tangents import _bitangent_one, _encode_one, _encode_one32
 
 SPACES = {"object": 0, "tangent": 1}
 
@@ -102,3 +103,206 @@ def shade_normals(hit_tri, hit_bary, frags, high_normals, low_normals, low_tange
     """Write each sample's normal into values[:, 0:3] and its hit weight (1 or 0) into values[:, 3]."""
     _shade_normals(hit_tri, hit_bary, frags.triangle, frags.bary, high_normals, low_normals, low_tangents,
                    low_signs, SPACES[space], bool(per_vertex_bitangent), not green_up, values)
+
+
+# Supersampled bakes: each (low triangle, texel) group of samples is summed first and shaded once, at the
+# centroid of its samples. The high normals are averaged in object space, which needs no frame (the tangent
+# frame turns across one texel by far less than a 16-bit step), and accumulate then adds one row per group,
+# not per sample: a 16-sample Spot 2048² bake (39.1M samples, 2.6M groups) measured shading 0.35 -> 0.32 s and
+# accumulation 0.15 -> 0.02 s.
+_G_NORMAL, _G_HIT, _G_AREA, _G_BARY, _G_AUX = 0, 3, 4, 5, 7  # columns of a group's running sums
+
+
+@dataclass
+class TexelGroups:
+    """What `accumulate` adds for a supersampled bake: one row per (low triangle, texel), -1 for an unused slot."""
+    texel: np.ndarray  # (G,) int64
+    area: np.ndarray  # (G,) float32, the summed area of the group's samples
+
+    def __len__(self) -> int:
+        return len(self.texel)
+
+
+def shade_groups(hit_tri, hit_bary, frags, aux, corner_uvs, width: int, height: int, rows: tuple[int, int],
+                 high_normals, low_normals, low_tangents, low_signs, space: str, per_vertex_bitangent: bool,
+                 green_up: bool) -> tuple[TexelGroups, np.ndarray]:
+    """Sum each (low triangle, texel) group of the band's samples and shade it once.
+
+    frags: the band's samples as `fragment` made them (`starts` set: each triangle's samples in rows top to
+    bottom); aux: (F, 3n) float32 values of the other maps per sample. Returns the groups and their values
+    (G, 4 + 3n), in the layout `accumulate` takes: area · value is the group's sum. The normal's three
+    channels hold normalise(encode(S)) · |S| for the sum S of the unit high normals of the samples that hit
+    (in object space S itself: the same sum as sample by sample), channel 3 the area that hit.
+    """
+    starts = frags.starts
+    if starts is None or len(starts) != len(corner_uvs) + 1 or starts[-1] != len(frags):
+        raise ValueError("frags must be one band of fragment()'s output, with starts")
+    aux = np.ascontiguousarray(aux, np.float32)
+    if aux.ndim != 2 or aux.shape[0] not in (0, len(frags)):
+        raise ValueError("aux must be (fragments, channels)")
+    if aux.shape[0] == 0:
+        aux = np.empty((len(frags), 0), np.float32)
+    slots, row_lo, row_hi, col_lo, ncols = group_slots(corner_uvs, width, height, rows, np.diff(starts))
+    g = int(slots[-1])
+    groups = TexelGroups(np.empty(g, np.int64), np.empty(g, np.float32))
+    values = np.empty((g, 4 + aux.shape[1]), np.float32)
+    parts = max(1, min(len(starts) - 1, 4 * get_num_threads()))
+    runs = np.searchsorted(starts[:-1], starts[-1] * np.arange(parts + 1, dtype=np.int64) // parts)
+    runs = runs.astype(np.int64)
+    runs[-1] = len(starts) - 1
+    bad = np.zeros(parts, np.int64)
+    _shade_groups(frags.texel, frags.area, frags.bary, starts, slots, runs, row_lo, row_hi, col_lo, ncols, width,
+                  hit_tri, hit_bary, aux, high_normals, low_normals, low_tangents, low_signs, SPACES[space],
+                  bool(per_vertex_bitangent), not green_up, groups.texel, groups.area, values, bad)
+    if bad.sum():
+        raise RuntimeError(f"{int(bad.sum())} samples lie outside their triangle's texels")
+    return groups, values
+
+
+def group_slots(corner_uvs, width: int, height: int, rows: tuple[int, int], samples: np.ndarray):
+    """Where each low triangle's groups go: (slots (T + 1,), and the bounding boxes' first and end rows and
+    first columns, and column counts, (T,) each). A triangle has at most one group per texel of its bounding
+    box (grown by one texel for the finer grid's rounding, clipped to the rows) and one per sample."""
+    corner_uvs = np.asarray(corner_uvs, np.float64)
+    xy = np.empty(corner_uvs.shape, np.float64)
+    xy[..., 0] = corner_uvs[..., 0] * width
+    xy[..., 1] = (1.0 - corner_uvs[..., 1]) * height
+    with np.errstate(invalid="ignore"):
+        lo = np.nan_to_num(np.floor(xy.min(axis=1)) - 1, nan=0.0, posinf=0.0, neginf=0.0)
+        hi = np.nan_to_num(np.ceil(xy.max(axis=1)) + 1, nan=0.0, posinf=0.0, neginf=0.0)
+    col_lo = np.clip(lo[:, 0], 0, width).astype(np.int64)
+    ncols = np.maximum(np.clip(hi[:, 0], 0, width).astype(np.int64) - col_lo, 0)
+    row_lo = np.clip(lo[:, 1], rows[0], rows[1]).astype(np.int64)
+    row_hi = np.clip(hi[:, 1], rows[0], rows[1]).astype(np.int64)
+    slots = np.zeros(len(xy) + 1, np.int64)
+    np.cumsum(np.minimum(samples, ncols * np.maximum(row_hi - row_lo, 0)), out=slots[1:])
+    return slots, row_lo, row_hi, col_lo, ncols
+
+
+@njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+def _shade_groups(texel, area, frag_bary, starts, slots, runs, row_lo, row_hi, col_lo, ncols, width, hit_tri, hit_bary,
+                  aux, high_nrm, low_nrm, low_tan, low_sign, space, per_vertex_bitangent, green_down, out_texel,
+                  out_area, out_values, bad):
+    """Low triangles [runs[p], runs[p + 1]) are one parallel task. A triangle's samples come row by row, so one
+    row of sums across its bounding box holds every group of the current texel row; the row is written out (in
+    column order, into the triangle's own slots) when the samples pass below it. The current group's sums are
+    held in registers until the texel changes (a row's samples come in runs of `sub`)."""
+    shading = (low_nrm, low_tan, low_sign, space, per_vertex_bitangent, green_down)
+    out = (out_texel, out_area, out_values)
+    naux = aux.shape[1]
+    for p in prange(runs.shape[0] - 1):
+        for t in range(runs[p], runs[p + 1]):
+            for q in range(slots[t], slots[t + 1]):
+                out_texel[q] = -1
+                out_area[q] = 0.0
+                for c in range(out_values.shape[1]):
+                    out_values[q, c] = 0.0
+            if starts[t + 1] == starts[t]:
+                continue
+            n = ncols[t]
+            acc = np.zeros((max(n, 1), _G_AUX + naux))
+            row = row_lo[t]
+            first = row * width + col_lo[t]  # the texel of the row's first column
+            row_end = first - col_lo[t] + width
+            s = slots[t]
+            i = -1  # the current group's column in the row
+            sa = sb1 = sb2 = sx = sy = sz = sh = 0.0
+            for f in range(starts[t], starts[t + 1]):
+                x = texel[f]
+                if x < 0:  # a piece without area
+                    continue
+                if x != first + i:
+                    if i >= 0:
+                        _add(acc, i, sa, sb1, sb2, sx, sy, sz, sh)
+                        sa = sb1 = sb2 = sx = sy = sz = sh = 0.0
+                    while x >= row_end:  # the samples moved down a row
+                        s = _flush(acc, n, first, t, s, shading, out)
+                        first += width
+                        row_end += width
+                        row += 1
+                    i = x - first
+                    if not (i >= 0 and i < n and row < row_hi[t]):  # cannot happen: the slots would not do
+                        bad[p] += 1
+                        i = -1
+                        continue
+                a = np.float64(area[f])
+                sa += a
+                sb1 += a * np.float64(frag_bary[f, 0])
+                sb2 += a * np.float64(frag_bary[f, 1])
+                h = hit_tri[f]
+                if h < 0:
+                    continue
+                c1 = np.float64(hit_bary[f, 0])
+                c2 = np.float64(hit_bary[f, 1])
+                vx, vy, vz = _blend(high_nrm, h, 1.0 - c1 - c2, c1, c2)
+                l2 = vx * vx + vy * vy + vz * vz
+                if l2 > 0.0 and l2 < math.inf:  # a high normal without length (or NaN) counts as a miss
+                    w = a / math.sqrt(l2)
+                    sx += w * vx
+                    sy += w * vy
+                    sz += w * vz
+                    sh += a
+                    for k in range(naux):
+                        acc[i, _G_AUX + k] += a * aux[f, k]
+            if i >= 0:
+                _add(acc, i, sa, sb1, sb2, sx, sy, sz, sh)
+            _flush(acc, n, first, t, s, shading, out)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _add(acc, i, sa, sb1, sb2, sx, sy, sz, sh):
+    acc[i, _G_AREA] += sa
+    acc[i, _G_BARY] += sb1
+    acc[i, _G_BARY + 1] += sb2
+    acc[i, _G_NORMAL] += sx
+    acc[i, _G_NORMAL + 1] += sy
+    acc[i, _G_NORMAL + 2] += sz
+    acc[i, _G_HIT] += sh
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _flush(acc, n, first, t, s, shading, out):
+    """Write the groups of one row's sums to slots s, s + 1, ... and clear the sums; returns the next slot."""
+    low_nrm, low_tan, low_sign, space, per_vertex_bitangent, green_down = shading
+    out_texel, out_area, out_values = out
+    naux = acc.shape[1] - _G_AUX
+    flip = -1.0 if green_down and space == 1 else 1.0
+    for i in range(n):
+        a = acc[i, _G_AREA]
+        if a > 0.0:
+            out_texel[s] = first + i
+            out_area[s] = a
+            hit = acc[i, _G_HIT]
+            if hit > 0.0:
+                sx, sy, sz = acc[i, _G_NORMAL], acc[i, _G_NORMAL + 1], acc[i, _G_NORMAL + 2]
+                length = math.sqrt(sx * sx + sy * sy + sz * sz)
+                if space == 1 and length > 0.0:
+                    b1 = acc[i, _G_BARY] / a
+                    b2 = acc[i, _G_BARY + 1] / a
+                    b0 = 1.0 - b1 - b2
+                    tx, ty, tz = _blend(low_tan, t, b0, b1, b2)
+                    nx, ny, nz = _blend(low_nrm, t, b0, b1, b2)
+                    if per_vertex_bitangent:
+                        bx = by = bz = 0.0
+                        for j, wj in ((0, b0), (1, b1), (2, b2)):
+                            cx, cy, cz = _bitangent_one(low_sign[t, j], low_tan[t, j, 0], low_tan[t, j, 1],
+                                                        low_tan[t, j, 2], low_nrm[t, j, 0], low_nrm[t, j, 1],
+                                                        low_nrm[t, j, 2])
+                            bx += wj * cx
+                            by += wj * cy
+                            bz += wj * cz
+                    else:
+                        bx, by, bz = _bitangent_one(np.float64(low_sign[t, 0]), tx, ty, tz, nx, ny, nz)
+                    ex, ey, ez = _encode_one(sx, sy, sz, tx, ty, tz, bx, by, bz, nx, ny, nz)
+                    sx, sy, sz = ex * length, ey * length, ez * length
+                inv = 1.0 / a
+                out_values[s, 0] = sx * inv
+                out_values[s, 1] = sy * flip * inv
+                out_values[s, 2] = sz * inv
+                out_values[s, 3] = hit * inv
+                for k in range(naux):
+                    out_values[s, 4 + k] = acc[i, _G_AUX + k] * inv
+            s += 1
+        for c in range(acc.shape[1]):
+            acc[i, c] = 0.0
+    return s

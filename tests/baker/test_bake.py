@@ -204,3 +204,61 @@ def test_bake_files_streams_png_maps_band_by_band_to_the_same_codes(spot, meshes
     green_up[..., 1] = 1 - green_up[..., 1]  # glTF reads normal maps green up
     np.testing.assert_array_equal(texture, np.rint(np.clip(green_up, 0, 1) * 255).astype(np.int64))
     assert not list(tmp_path.glob(".*.tmp"))
+
+
+def _ripple_pair(width, periods, slope, segments):
+    """A flat low quad (UV = xy, normal +z) over a ripple z = A·sin(2π·periods·x) whose vertex normals are the
+    closed form; returns (low, high, normal(x))."""
+    from baker.mesh import Mesh
+
+    amp = slope / (2 * np.pi * periods)
+
+    def normal(x):
+        n = np.stack([-amp * 2 * np.pi * periods * np.cos(2 * np.pi * periods * x), 0 * x, 1 + 0 * x], -1)
+        return n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+    quad = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], np.float64)
+    tri = np.array([[0, 1, 2], [0, 2, 3]], np.int32)
+    low = Mesh(quad, tri, np.tile(np.float32([0, 0, 1]), (2, 3, 1)), quad[tri][..., :2].copy())
+    xs = np.linspace(-0.05, 1.05, segments + 1)
+    pos = np.array([[x, y, amp * np.sin(2 * np.pi * periods * x)] for y in (-0.05, 1.05) for x in xs])
+    k = np.arange(segments)
+    a, b, c, d = k, k + 1, segments + 2 + k, segments + 1 + k
+    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]).astype(np.int32)
+    high = Mesh(pos, faces, normal(pos[:, 0])[faces].astype(np.float32))
+    return low, high, normal, 2 * amp
+
+
+@pytest.mark.parametrize("space,rays", [("object", "outside-in"), ("tangent", "outside-in"), ("tangent", "nearest")])
+def test_sixteen_samples_average_the_closed_form_normal_over_each_texel(space, rays):
+    """A ripple period every 3 texels: each texel of a 16-sample bake is the mean of the closed-form normal at
+    its 4 × 4 sample centres (here, on a flat quad, the same in tangent and object space); one sample is not."""
+    width, height = 32, 4
+    low, high, normal, reach = _ripple_pair(width, 10.5, 0.6, 1400)
+    result = bake(low, high, BakeSettings(size=(width, height), space=space, rays=rays, front=reach, back=reach,
+                                          samples=16, padding=0))
+    got = result.images["normal"] * 2 - 1
+    centres = (np.arange(width)[:, None] + (np.arange(4)[None, :] + 0.5) / 4) / width  # (texel, sample) x
+    mean = normal(centres).sum(1)
+    want = np.broadcast_to(mean / np.linalg.norm(mean, axis=-1, keepdims=True), got.shape)
+    one = np.broadcast_to(normal((np.arange(width) + 0.5) / width), got.shape)
+    assert angles(one, want).max() > 3.0  # a single sample is far from the mean: the test tells them apart
+    assert angles(got, want).max() < 0.1, angles(got, want).max()
+
+
+def test_sixteen_samples_average_the_height_over_each_texel():
+    """The other maps are summed per texel the same way: the height map of a 16-sample bake is the ripple's
+    closed-form height averaged over each texel's 4 × 4 sample centres."""
+    width, height = 32, 4
+    low, high, _, reach = _ripple_pair(width, 10.5, 0.6, 1400)
+    amp = reach / 2
+    result = bake(low, high, BakeSettings(size=(width, height), maps="normal,height", front=reach, back=reach,
+                                          samples=16, padding=0))
+    got = result.images["height"][..., 0]
+    centres = (np.arange(width)[:, None] + (np.arange(4)[None, :] + 0.5) / 4) / width
+    mean = (amp * np.sin(2 * np.pi * 10.5 * centres)).mean(1)
+    want = np.broadcast_to(0.5 + mean / (2 * reach), got.shape)
+    one = np.broadcast_to(0.5 + amp * np.sin(2 * np.pi * 10.5 * (np.arange(width) + 0.5) / width) / (2 * reach),
+                          got.shape)
+    assert np.abs(one - want).max() > 0.02
+    np.testing.assert_allclose(got, want, atol=2e-4)
