@@ -3,6 +3,10 @@
 Tangent space follows what glTF and Blender decode with: interpolate the corner tangent and normal without
 renormalising, B = sign · cross(N, T) per sample (or the interpolated per-vertex bitangent), and solve with the
 exact inverse of [T B N], then normalise.
+
+With one sample per texel fragment each sample is shaded (`shade_normals`). With several, each (low triangle,
+texel) group of samples is summed and shaded once (`shade_groups`): the unit high normals summed in object
+space, encoded at the group's centroid.
 """
 from __future__ import annotations
 
