@@ -713,18 +713,14 @@ def _cast_low(t, starts, tri, all_boxes, all_shapes, suitable, records, low_corn
     f1 = first[t + 1]
     if f1 == f0:
         return
-    for f in range(f0, f1):  # every sample's entries (the arrays come uninitialised: zeroing them cost 0.05 s)
-        hit_tri[f] = -1
-        hit_kind[f] = NOT_CAST
-        hit_bary[f, 0] = 0.0
-        hit_bary[f, 1] = 0.0
-        hit_dist[f] = 0.0
     if not suitable[t]:
+        _not_cast(f0, f1, hit_tri, hit_bary, hit_dist, hit_kind)
         return
     corners = xy[t]
     # L's sample cells in this band, in fragment's order: each (row, column) piece is one fragment
     ja, jb = _row_range(corners, y0, y1)
     if jb <= ja:
+        _not_cast(f0, f1, hit_tri, hit_bary, hit_dist, hit_kind)
         return
     poly = np.empty((10, 2))
     band = np.empty((10, 2))
@@ -739,8 +735,9 @@ def _cast_low(t, starts, tri, all_boxes, all_shapes, suitable, records, low_corn
                 row_ia[j - ja] = ia
                 row_ib[j - ja] = ib
                 count += ib - ia
-    if count != f1 - f0:
-        return  # not fragment's enumeration (cannot happen): left to the walk
+    if count != f1 - f0:  # not fragment's enumeration (cannot happen): left to the walk
+        _not_cast(f0, f1, hit_tri, hit_bary, hit_dist, hit_kind)
+        return
     col_lo = gw
     col_hi = 0
     for r in range(jb - ja):
@@ -765,6 +762,17 @@ def _cast_low(t, starts, tri, all_boxes, all_shapes, suitable, records, low_corn
                     largest, hist_back, hist_scale)
         f_row += held
         ra = rb
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _not_cast(f0, f1, hit_tri, hit_bary, hit_dist, hit_kind):
+    """Samples f0 .. f1 − 1 left to the walk (the arrays come uninitialised: zeroing them cost 0.05 s)."""
+    for f in range(f0, f1):
+        hit_tri[f] = -1
+        hit_kind[f] = NOT_CAST
+        hit_bary[f, 0] = 0.0
+        hit_bary[f, 1] = 0.0
+        hit_dist[f] = 0.0
 
 
 @njit(cache=True, nogil=True, inline="always", error_model="numpy")
@@ -965,30 +973,48 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
                 ray[9, r] = tri[p_a + p]
                 ray[10, r] = h1
                 ray[11, r] = h2
+    # the tally, as raycast._tally counts it, while the sample is at hand (a pass of its own cost 0.11 s on 39M
+    # samples); samples left to the walk are tallied after it. Counted in locals, a histogram bin by runs: each
+    # count kept in the array waited on its own last store (the tally was 14% of the cast's time)
     bins = counts.shape[0] - 4
-    for r in range(held):
+    n_cast = n_front = n_back = 0
+    most = largest[0]
+    run_bin = 0
+    run_n = 0
+    for r in range(held):  # every entry of the block's samples is written here (kind in the cells' loop)
         f = f_row + r
-        if ray[6, r] >= 0.0:
-            hit_dist[f] = front - ray[6, r]
-            if ray[9, r] >= 0.0:
-                hit_tri[f] = np.int32(ray[9, r])
-                hit_bary[f, 0] = ray[10, r]
-                hit_bary[f, 1] = ray[11, r]
-                hit_kind[f] = 1
-        # the tally, as raycast._tally counts it, while the sample is at hand (a pass of its own cost 0.11 s on
-        # 39M samples); samples left to the walk are tallied after it
-        if texel[f] >= 0 and hit_kind[f] != NOT_CAST:
-            counts[0] += 1
-            if hit_kind[f] == 1:
-                d = hit_dist[f]
+        kind = hit_kind[f]
+        hit_dist[f] = front - ray[6, r] if ray[6, r] >= 0.0 else 0.0
+        d = hit_dist[f]
+        hit_tri[f] = -1
+        hit_bary[f, 0] = 0.0
+        hit_bary[f, 1] = 0.0
+        if ray[6, r] >= 0.0 and ray[9, r] >= 0.0:
+            hit_tri[f] = np.int32(ray[9, r])
+            hit_bary[f, 0] = ray[10, r]
+            hit_bary[f, 1] = ray[11, r]
+            hit_kind[f] = 1
+            kind = 1
+        if texel[f] >= 0 and kind != NOT_CAST:
+            n_cast += 1
+            if kind == 1:
                 if d > 0:
-                    counts[1] += 1
+                    n_front += 1
                 else:
-                    counts[2] += 1
-                largest[0] = max(largest[0], abs(d))
+                    n_back += 1
+                most = max(most, abs(d))
                 x = (d + hist_back) * hist_scale
-                k = int(x) if x > 0 else 0
-                counts[4 + min(k, bins - 1)] += 1
+                k = min(int(x) if x > 0 else 0, bins - 1)
+                if k != run_bin:
+                    counts[4 + run_bin] += run_n
+                    run_bin = k
+                    run_n = 0
+                run_n += 1
+    counts[4 + run_bin] += run_n
+    counts[0] += n_cast
+    counts[1] += n_front
+    counts[2] += n_back
+    largest[0] = most
 
 
 def cast_footprint(pairs: Pairs, records: np.ndarray, positions: np.ndarray, triangles: np.ndarray, frags,
