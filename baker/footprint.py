@@ -831,7 +831,7 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
         if row_ib[j - ja] > row_ia[j - ja]:
             b_lo = min(b_lo, row_ia[j - ja])
             b_hi = max(b_hi, row_ib[j - ja])
-    cell_of = np.empty((held, 2), np.int64)  # each sample's (column, row)
+    cell_of = np.empty((held, 2), np.int64)  # each stray's (column, row)
     strays = np.empty(held, np.int32)
     n_strays = 0
     u0, v0 = corners[0, 0], corners[0, 1]
@@ -899,10 +899,10 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
                 continue
             ci = int(math.floor(min(max(ray[7, r], -_FAR), _FAR)))
             cj = int(math.floor(min(max(ray[8, r], -_FAR), _FAR)))
-            cell_of[r, 0] = ci
-            cell_of[r, 1] = cj
             if not (cj == j and ci == ia + (r - row_first[j - ra])):
                 strays[n_strays] = r
+                cell_of[n_strays, 0] = ci
+                cell_of[n_strays, 1] = cj
                 n_strays += 1
                 ray[6, r] = -1.0
     # A ray that has hit the surface above a high triangle wholly below L's plane cannot reach it (t ≥ front −
@@ -962,8 +962,8 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
     for k in range(n_strays):
         r = strays[k]
         ray[6, r] = math.inf
-        ci = cell_of[r, 0]
-        cj = cell_of[r, 1]
+        ci = cell_of[k, 0]
+        cj = cell_of[k, 1]
         for p in range(boxes.shape[0]):
             if not (boxes[p, 0] <= ci and ci <= boxes[p, 1] and boxes[p, 2] <= cj and cj <= boxes[p, 3]):
                 continue
