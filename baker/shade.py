@@ -211,6 +211,8 @@ def _shade_groups(texel, area, frag_bary, starts, slots, runs, row_lo, row_hi, c
             s = slots[t]
             i = -1  # the current group's column in the row
             sa = sb1 = sb2 = sx = sy = sz = sh = 0.0
+            last_h = -1
+            n0x = n0y = n0z = n1x = n1y = n1z = n2x = n2y = n2z = np.float32(0.0)
             for f in range(starts[t], starts[t + 1]):
                 x = texel[f]
                 if x < 0:  # a piece without area
@@ -238,7 +240,15 @@ def _shade_groups(texel, area, frag_bary, starts, slots, runs, row_lo, row_hi, c
                     continue
                 c1 = np.float64(hit_bary[f, 0])
                 c2 = np.float64(hit_bary[f, 1])
-                vx, vy, vz = _blend(high_nrm, h, 1.0 - c1 - c2, c1, c2)
+                if h != last_h:  # neighbouring samples mostly hit one triangle: its corners stay in registers
+                    last_h = h
+                    n0x, n0y, n0z = high_nrm[h, 0, 0], high_nrm[h, 0, 1], high_nrm[h, 0, 2]
+                    n1x, n1y, n1z = high_nrm[h, 1, 0], high_nrm[h, 1, 1], high_nrm[h, 1, 2]
+                    n2x, n2y, n2z = high_nrm[h, 2, 0], high_nrm[h, 2, 1], high_nrm[h, 2, 2]
+                c0 = 1.0 - c1 - c2  # as _blend: the same sums
+                vx = c0 * n0x + c1 * n1x + c2 * n2x
+                vy = c0 * n0y + c1 * n1y + c2 * n2y
+                vz = c0 * n0z + c1 * n1z + c2 * n2z
                 l2 = vx * vx + vy * vy + vz * vz
                 if l2 > 0.0 and l2 < math.inf:  # a high normal without length (or NaN) counts as a miss
                     w = a / math.sqrt(l2)
