@@ -25,7 +25,7 @@ MAX_VERTS = 10  # a triangle clipped to a band, then to a column, has at most 7 
 class Fragments:
     texel: np.ndarray  # (F,) int64, y·W + x of the parent texel; -1 for a zero-area piece (skipped)
     area: np.ndarray  # (F,) float32, in texels (a sub-texel piece's area is divided by s²)
-    triangle: np.ndarray  # (F,) int32, low-poly triangle
+    triangle: np.ndarray | None  # (F,) int32, low-poly triangle; None where fragment() was asked not to write it
     bary: np.ndarray  # (F, 2) float32, centroid weights of the triangle's vertices 1 and 2
     # (T + 1,) int64 where fragment() made them: triangle t's pieces are [starts[t], starts[t + 1])
     starts: np.ndarray | None = None
@@ -43,10 +43,12 @@ def texel_coordinates(corner_uvs: np.ndarray, width: int, height: int, sub: int 
 
 
 def fragment(corner_uvs: np.ndarray, width: int, height: int, sub: int = 1,
-             rows: tuple[int, int] | None = None) -> Fragments:
+             rows: tuple[int, int] | None = None, triangles: bool = True) -> Fragments:
     """Fragments of every triangle over the texel rows [rows[0], rows[1]) of the image (default: all).
 
-    Triangles with zero or non-finite UV area produce nothing.
+    Triangles with zero or non-finite UV area produce nothing. triangles=False leaves out each fragment's
+    triangle (`starts` gives it: a supersampled bake by footprint never reads it, and writing it was 15% of
+    this stage's time at 16 samples).
     """
     if not (width >= 1 and height >= 1 and sub >= 1):
         raise ValueError("width, height and sub must be positive")
@@ -62,7 +64,7 @@ def fragment(corner_uvs: np.ndarray, width: int, height: int, sub: int = 1,
     starts = np.zeros(len(xy) + 1, np.int64)
     np.cumsum(counts, out=starts[1:])
     n = int(starts[-1])
-    out = Fragments(np.empty(n, np.int64), np.empty(n, np.float32), np.empty(n, np.int32),
+    out = Fragments(np.empty(n, np.int64), np.empty(n, np.float32), np.empty(n if triangles else 0, np.int32),
                     np.empty((n, 2), np.float32), starts)
     # Runs of triangles with about equal numbers of fragments, a few per thread: a band's triangles can be one
     # run of indices (a UV sphere's rows), which an even split by index would give to one thread.
@@ -70,6 +72,8 @@ def fragment(corner_uvs: np.ndarray, width: int, height: int, sub: int = 1,
     runs = np.searchsorted(starts[:-1], n * np.arange(parts + 1, dtype=np.int64) // parts).astype(np.int64)
     runs[-1] = len(xy)
     _write(xy, gw, y0, y1, sub, width, starts, runs, out.texel, out.area, out.triangle, out.bary)
+    if not triangles:
+        out.triangle = None
     return out
 
 
@@ -223,12 +227,14 @@ def _write(xy, gw, y0, y1, sub, width, starts, runs, texel, area, triangle, bary
     """Each triangle's fragments into its own range starts[t]:starts[t + 1]; triangles [runs[p], runs[p + 1])
     are one parallel task."""
     inv_sub2 = 1.0 / (sub * sub)
+    keep_triangle = triangle.shape[0] == texel.shape[0]
     for p in prange(runs.shape[0] - 1):
-        _write_run(xy, gw, y0, y1, sub, width, starts, runs[p], runs[p + 1], inv_sub2, texel, area, triangle, bary)
+        _write_run(xy, gw, y0, y1, sub, width, starts, runs[p], runs[p + 1], inv_sub2, texel, area, triangle, bary,
+                   keep_triangle)
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _write_run(xy, gw, y0, y1, sub, width, starts, first, last, inv_sub2, texel, area, triangle, bary):
+def _write_run(xy, gw, y0, y1, sub, width, starts, first, last, inv_sub2, texel, area, triangle, bary, keep_triangle):
     for t in range(first, last):
         tri = xy[t]
         if not _valid(tri):
@@ -268,7 +274,8 @@ def _write_run(xy, gw, y0, y1, sub, width, starts, first, last, inv_sub2, texel,
                     if q >= 3:
                         a, cx, cy = _area_centroid(piece, q)
                     a = abs(a)
-                triangle[k] = t
+                if keep_triangle:
+                    triangle[k] = t
                 if a > 0.0:
                     texel[k] = row_texel + col
                     area[k] = a * inv_sub2

@@ -299,7 +299,8 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
             a, b = max(0, r0 - halo), min(height, r1 + halo)
             fresh = max(a, cast_end)  # rows [a, fresh) were cast by earlier bands
             with prof.stage("FragmentTriangle", low.triangle_count):
-                frags = fragment(low.corner_uvs, width, height, sub, (fresh, b))
+                # (a supersampled bake by footprint reads no sample's triangle)
+                frags = fragment(low.corner_uvs, width, height, sub, (fresh, b), triangles=sub == 1 or pairs is None)
             fragments_total += len(frags)
             # per sample: every channel at one sample, only the other maps' channels when supersampled
             if len(value_store) < len(frags) and (sub == 1 or aux):
@@ -460,7 +461,9 @@ def _cast_by_footprint(pairs, records, high: Mesh, walk_grid, frags, low: Mesh, 
     tally.add_totals(*cast_here)
     left = np.flatnonzero(hits[3] == NOT_CAST)
     if len(left):
-        part = type(frags)(frags.texel[left], frags.area[left], frags.triangle[left], frags.bary[left])
+        triangle = (frags.triangle[left] if frags.triangle is not None
+                    else (np.searchsorted(frags.starts, left, side="right") - 1).astype(np.int32))
+        part = type(frags)(frags.texel[left], frags.area[left], triangle, frags.bary[left])
         walked = cast_samples(walk_grid(), settings.rays, part, low_corners, low_normals, None, front, back,
                               settings.ignore_backfaces)
         for whole, some in zip(hits, walked):
@@ -529,7 +532,8 @@ class RayTally:
 def _slice(frags, a: int, b: int):
     from .fragment import Fragments
 
-    return Fragments(frags.texel[a:b], frags.area[a:b], frags.triangle[a:b], frags.bary[a:b])
+    triangle = frags.triangle[a:b] if frags.triangle is not None else None
+    return Fragments(frags.texel[a:b], frags.area[a:b], triangle, frags.bary[a:b])
 
 
 def _pad(image: np.ndarray, covered: np.ndarray, settings: BakeSettings) -> np.ndarray:

@@ -111,7 +111,8 @@ def test_ignore_backfaces_as_the_walk():
         assert (inner_hits == 0) if ignore else (inner_hits > 0.8)
 
 
-def test_low_triangles_whose_normals_turn_away_are_left_to_the_walk(sphere_pair):
+@pytest.mark.parametrize("samples", [1, 4])
+def test_low_triangles_whose_normals_turn_away_are_left_to_the_walk(sphere_pair, samples):
     low, high = sphere_pair
     normals = low.corner_normals.copy()
     normals[5, 0] *= -1  # one corner normal flipped: that triangle's rays cross
@@ -122,7 +123,7 @@ def test_low_triangles_whose_normals_turn_away_are_left_to_the_walk(sphere_pair)
     assert mine.any() and (kind[mine] == NOT_CAST).all() and (tri[mine] == -1).all()
     assert (kind[~mine] != NOT_CAST).all()
     # the bake casts those by the walk: the whole result is the walk's
-    settings = BakeSettings(size=64, space="object", front=0.08, back=0.08, padding=0)
+    settings = BakeSettings(size=64, space="object", front=0.08, back=0.08, padding=0, samples=samples)
     by_default = bake(odd, high, settings)
     walked = bake(odd, high, settings.model_copy(update={"fallback": "nearest"}))  # fallback: the walk's path
     assert by_default.report["cast"] == {"method": "footprint", "pairs": len(pairs), "low_triangles_walked": 1}

@@ -68,3 +68,14 @@ def test_uvs_outside_the_image_are_clipped():
     frags = fragment(uvs, 4, 4)
     assert frags.texel.min() >= 0 and frags.texel.max() < 16
     assert frags.area.sum() == pytest.approx(16 * 0.5 + 16 * 0.0 + 4 * 1.0 - 2, abs=8)  # clipped, not wrapped
+
+
+def test_without_triangles_the_same_fragments_and_starts_give_each_ones_triangle():
+    rng = np.random.default_rng(14)
+    uvs = _random_uv_triangles(rng, 80)
+    whole = fragment(uvs, 40, 30, 4, (5, 25))
+    lean = fragment(uvs, 40, 30, 4, (5, 25), triangles=False)
+    assert lean.triangle is None and len(lean) == len(whole) > 1000
+    for name in ("texel", "area", "bary", "starts"):
+        np.testing.assert_array_equal(getattr(lean, name), getattr(whole, name))
+    np.testing.assert_array_equal(np.repeat(np.arange(80), np.diff(lean.starts)), whole.triangle)
