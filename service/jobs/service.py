@@ -26,8 +26,12 @@ _OUTPUT_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}(\.1[0-9]{3})?\.(png|
 
 
 def new_job_id() -> str:
-    """128 random bits, URL-safe."""
-    return secrets.token_urlsafe(16)
+    """128 random bits, URL-safe, never starting with '-': a command line (`meshbake status ID`) would take
+    such an id for an option (one id in 64 did)."""
+    while True:
+        job_id = secrets.token_urlsafe(16)
+        if job_id[0] != "-":
+            return job_id
 
 
 def result_key(inputs: dict[str, str | None], settings: BakeSettings) -> str:

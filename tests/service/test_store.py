@@ -214,3 +214,12 @@ def test_expiry_marks_and_reference_checks(store):
     assert [j.id for j in expired] == ["old"]
     assert store.referenced_results(["R"]) == {"R"}  # "live" still holds it
     assert store.referenced_uploads(["sha256/aa/a", "sha256/bb/b"]) == {"sha256/aa/a"}
+
+
+def test_job_ids_never_start_with_a_dash():
+    """A command line takes an argument that starts with '-' for an option: `meshbake status -b67…` failed."""
+    from service.jobs.service import new_job_id
+
+    ids = [new_job_id() for _ in range(5000)]  # a leading '-' would come once in 64 draws
+    assert all(i[0] != "-" for i in ids)
+    assert len(set(ids)) == len(ids) and all(len(i) == 22 for i in ids)
