@@ -17,9 +17,8 @@ How it stays fast and race-free:
   ring's values (row y writes only row y) and row y's list of next-ring texels. No texel is both read
   and written in one pass and no two threads write the same texel, so the result is the same, bit
   for bit, on any number of threads; the sums run in a fixed neighbour order in float64. A ring of
-  at least ``_PARALLEL_RING`` texels runs its passes as prange over rows; a smaller one (most rings:
-  tens of thousands of texels even at 4096²) runs on the calling thread, because waking the other
-  thread twice per ring costs more than the work on a busy machine.
+  at least ``_PARALLEL_RING`` texels runs its passes as prange over rows; a tiny one runs on the
+  calling thread, where waking the other thread twice costs more than the work.
 * Memory beyond the output: one label byte per texel (uint16 past 254 rings) and the ring lists.
 
 ``fill_all`` gives every empty texel the value of its nearest covered texel, nearest by Euclidean
@@ -41,7 +40,11 @@ __all__ = ["pad", "fill_all"]
 
 _STRIP = 512  # columns per task of fill_all's column pass (long enough runs of each row to vectorise)
 _ROWS_PER_TASK = 8  # rows per task of fill_all's row pass (amortises the per-task scratch)
-_PARALLEL_RING = 1 << 15  # rings with fewer texels run on one thread (see _label_ring_par)
+# Rings with fewer texels run on one thread. (At 1 << 15 a supersampled bake's bands, whose rings hold a few
+# thousand texels each, ran every ring on one thread: Spot 2048², one band of 219 rows, 8.5 -> 3.3 ms a band; the
+# whole image's padding the same, 27 ms. The serial kernel is also about twice as slow per thread as the
+# parallel one run on one thread, for reasons not found.)
+_PARALLEL_RING = 1 << 9
 
 
 # --------------------------------------------------------------------------------------------
@@ -213,8 +216,7 @@ def _fill_row(out, labels, start, count, cols, k, y, find_next, unset, nstart, n
 
 
 # One ring = a labelling pass, then a values-and-next-ring pass. Each pass has a parallel driver
-# (prange over rows) and a serial one: most rings hold a few tens of thousands of texels, less work
-# than waking the other thread twice costs on a busy machine, so small rings run on this thread.
+# (prange over rows) and a serial one for rings too small to be worth waking the other thread.
 
 
 @njit(cache=True, nogil=True, parallel=True)
