@@ -142,6 +142,7 @@ def shade_groups(hit_tri, hit_bary, frags, aux, corner_uvs, width: int, height: 
     if starts is None or len(starts) != len(corner_uvs) + 1 or starts[-1] != len(frags):
         raise ValueError("frags must be one band of fragment()'s output, with starts")
     aux = np.ascontiguousarray(aux, np.float32)
+    hit_bary = np.ascontiguousarray(hit_bary, np.float32)  # read flat (_weighted_normals)
     if aux.ndim != 2 or aux.shape[0] not in (0, len(frags)):
         raise ValueError("aux must be (fragments, channels)")
     if aux.shape[0] == 0:
@@ -183,6 +184,50 @@ def group_slots(corner_uvs, width: int, height: int, rows: tuple[int, int], samp
     return slots, row_lo, row_hi, col_lo, ncols
 
 
+_RUN_CHUNK = 2048  # samples whose weighted normals are computed at once, then summed
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _weighted_normals(hit_tri, hit_bary, area, high_nrm, lo, hi, wv):
+    """Samples lo .. hi - 1: area times the unit high normal in wv[0:3], the area that hit in wv[3] and 1 for a
+    hit in wv[4] (0 for a miss, or a high normal without length or NaN). Run by run of samples that hit one high
+    triangle, whose corners are then scalars: each run's loop vectorises."""
+    flat_bary = hit_bary.reshape(-1)  # indexed [f, 0], the runtime row length kept the loop from vectorising
+    f = lo
+    while f < hi:
+        h = hit_tri[f]
+        g = f + 1
+        while g < hi and hit_tri[g] == h:
+            g += 1
+        if h >= 0:
+            n0x, n0y, n0z = high_nrm[h, 0, 0], high_nrm[h, 0, 1], high_nrm[h, 0, 2]
+            n1x, n1y, n1z = high_nrm[h, 1, 0], high_nrm[h, 1, 1], high_nrm[h, 1, 2]
+            n2x, n2y, n2z = high_nrm[h, 2, 0], high_nrm[h, 2, 1], high_nrm[h, 2, 2]
+            base = np.uint64(lo)
+            for q0 in range(f - lo, g - lo):
+                q = np.uint64(q0)
+                c1 = np.float64(flat_bary[np.uint64(2) * (base + q)])
+                c2 = np.float64(flat_bary[np.uint64(2) * (base + q) + np.uint64(1)])
+                c0 = 1.0 - c1 - c2  # as _blend: the same sums
+                vx = c0 * n0x + c1 * n1x + c2 * n2x
+                vy = c0 * n0y + c1 * n1y + c2 * n2y
+                vz = c0 * n0z + c1 * n1z + c2 * n2z
+                l2 = vx * vx + vy * vy + vz * vz
+                ok = (l2 > 0.0) & (l2 < math.inf)
+                a = np.float64(area[base + q])
+                w = a / math.sqrt(l2 if ok else 1.0)
+                wv[0, q] = w * vx if ok else 0.0
+                wv[1, q] = w * vy if ok else 0.0
+                wv[2, q] = w * vz if ok else 0.0
+                wv[3, q] = a if ok else 0.0
+                wv[4, q] = 1.0 if ok else 0.0
+        else:
+            for q in range(f - lo, g - lo):
+                for c in range(5):
+                    wv[c, q] = 0.0
+        f = g
+
+
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
 def _shade_groups(texel, area, frag_bary, starts, slots, runs, row_lo, row_hi, col_lo, ncols, width, hit_tri, hit_bary,
                   aux, high_nrm, low_nrm, low_tan, low_sign, space, per_vertex_bitangent, green_down, out_texel,
@@ -190,11 +235,15 @@ def _shade_groups(texel, area, frag_bary, starts, slots, runs, row_lo, row_hi, c
     """Low triangles [runs[p], runs[p + 1]) are one parallel task. A triangle's samples come row by row, so one
     row of sums across its bounding box holds every group of the current texel row; the row is written out (in
     column order, into the triangle's own slots) when the samples pass below it. The current group's sums are
-    held in registers until the texel changes (a row's samples come in runs of `sub`)."""
+    held in registers until the texel changes (a row's samples come in runs of `sub`).
+
+    Each chunk of samples gets its weighted unit normals first (`_weighted_normals`, vectorised), then is summed:
+    a 16-sample Spot 2048² bake's shading took 27% less CPU time (object space 33%), the same sums bit for bit."""
     shading = (low_nrm, low_tan, low_sign, space, per_vertex_bitangent, green_down)
     out = (out_texel, out_area, out_values)
     naux = aux.shape[1]
     for p in prange(runs.shape[0] - 1):
+        wv = np.empty((5, _RUN_CHUNK))
         for t in range(runs[p], runs[p + 1]):
             for q in range(slots[t], slots[t + 1]):
                 out_texel[q] = -1
@@ -211,53 +260,39 @@ def _shade_groups(texel, area, frag_bary, starts, slots, runs, row_lo, row_hi, c
             s = slots[t]
             i = -1  # the current group's column in the row
             sa = sb1 = sb2 = sx = sy = sz = sh = 0.0
-            last_h = -1
-            n0x = n0y = n0z = n1x = n1y = n1z = n2x = n2y = n2z = np.float32(0.0)
-            for f in range(starts[t], starts[t + 1]):
-                x = texel[f]
-                if x < 0:  # a piece without area
-                    continue
-                if x != first + i:
-                    if i >= 0:
-                        _add(acc, i, sa, sb1, sb2, sx, sy, sz, sh)
-                        sa = sb1 = sb2 = sx = sy = sz = sh = 0.0
-                    while x >= row_end:  # the samples moved down a row
-                        s = _flush(acc, n, first, t, s, shading, out)
-                        first += width
-                        row_end += width
-                        row += 1
-                    i = x - first
-                    if not (i >= 0 and i < n and row < row_hi[t]):  # cannot happen: the slots would not do
-                        bad[p] += 1
-                        i = -1
+            for lo in range(starts[t], starts[t + 1], _RUN_CHUNK):
+                hi = min(lo + _RUN_CHUNK, starts[t + 1])
+                _weighted_normals(hit_tri, hit_bary, area, high_nrm, lo, hi, wv)
+                for f in range(lo, hi):
+                    x = texel[f]
+                    if x < 0:  # a piece without area
                         continue
-                a = np.float64(area[f])
-                sa += a
-                sb1 += a * np.float64(frag_bary[f, 0])
-                sb2 += a * np.float64(frag_bary[f, 1])
-                h = hit_tri[f]
-                if h < 0:
-                    continue
-                c1 = np.float64(hit_bary[f, 0])
-                c2 = np.float64(hit_bary[f, 1])
-                if h != last_h:  # neighbouring samples mostly hit one triangle: its corners stay in registers
-                    last_h = h
-                    n0x, n0y, n0z = high_nrm[h, 0, 0], high_nrm[h, 0, 1], high_nrm[h, 0, 2]
-                    n1x, n1y, n1z = high_nrm[h, 1, 0], high_nrm[h, 1, 1], high_nrm[h, 1, 2]
-                    n2x, n2y, n2z = high_nrm[h, 2, 0], high_nrm[h, 2, 1], high_nrm[h, 2, 2]
-                c0 = 1.0 - c1 - c2  # as _blend: the same sums
-                vx = c0 * n0x + c1 * n1x + c2 * n2x
-                vy = c0 * n0y + c1 * n1y + c2 * n2y
-                vz = c0 * n0z + c1 * n1z + c2 * n2z
-                l2 = vx * vx + vy * vy + vz * vz
-                if l2 > 0.0 and l2 < math.inf:  # a high normal without length (or NaN) counts as a miss
-                    w = a / math.sqrt(l2)
-                    sx += w * vx
-                    sy += w * vy
-                    sz += w * vz
-                    sh += a
-                    for k in range(naux):
-                        acc[i, _G_AUX + k] += a * aux[f, k]
+                    if x != first + i:
+                        if i >= 0:
+                            _add(acc, i, sa, sb1, sb2, sx, sy, sz, sh)
+                            sa = sb1 = sb2 = sx = sy = sz = sh = 0.0
+                        while x >= row_end:  # the samples moved down a row
+                            s = _flush(acc, n, first, t, s, shading, out)
+                            first += width
+                            row_end += width
+                            row += 1
+                        i = x - first
+                        if not (i >= 0 and i < n and row < row_hi[t]):  # cannot happen: the slots would not do
+                            bad[p] += 1
+                            i = -1
+                            continue
+                    a = np.float64(area[f])
+                    sa += a
+                    sb1 += a * np.float64(frag_bary[f, 0])
+                    sb2 += a * np.float64(frag_bary[f, 1])
+                    q = f - lo
+                    sx += wv[0, q]  # +0.0 for a miss: the same sums
+                    sy += wv[1, q]
+                    sz += wv[2, q]
+                    sh += wv[3, q]
+                    if naux > 0 and wv[4, q] > 0.0:
+                        for k in range(naux):
+                            acc[i, _G_AUX + k] += a * aux[f, k]
             if i >= 0:
                 _add(acc, i, sa, sb1, sb2, sx, sy, sz, sh)
             _flush(acc, n, first, t, s, shading, out)
