@@ -227,14 +227,18 @@ def _write(xy, gw, y0, y1, sub, width, starts, runs, texel, area, triangle, bary
     """Each triangle's fragments into its own range starts[t]:starts[t + 1]; triangles [runs[p], runs[p + 1])
     are one parallel task."""
     inv_sub2 = 1.0 / (sub * sub)
+    inv_sub = 1.0 / sub  # floor((i + 0.5) · inv_sub) is i // sub: the fraction lies 1 / (2 sub) or more from 0 and 1
     keep_triangle = triangle.shape[0] == texel.shape[0]
     for p in prange(runs.shape[0] - 1):
-        _write_run(xy, gw, y0, y1, sub, width, starts, runs[p], runs[p + 1], inv_sub2, texel, area, triangle, bary,
-                   keep_triangle)
+        _write_run(xy, gw, y0, y1, sub, width, starts, runs[p], runs[p + 1], inv_sub, inv_sub2, texel, area,
+                   triangle, bary, keep_triangle)
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _write_run(xy, gw, y0, y1, sub, width, starts, first, last, inv_sub2, texel, area, triangle, bary, keep_triangle):
+def _write_run(xy, gw, y0, y1, sub, width, starts, first, last, inv_sub, inv_sub2, texel, area, triangle, bary,
+               keep_triangle):
+    flat = bary.reshape(-1)  # indexed [k, 0], the runtime row length of 2 kept the loop from vectorising
+    a32 = np.float32(inv_sub2)
     for t in range(first, last):
         tri = xy[t]
         if not _valid(tri):
@@ -258,37 +262,58 @@ def _write_run(xy, gw, y0, y1, sub, width, starts, first, last, inv_sub2, texel,
             ia, ib = _col_range(poly, m, gw)
             fa, fb = _full_columns(poly, m, float(j))
             row_texel = (j // sub) * width
-            col = ia // sub  # the parent texel's column, kept without a division per piece (measured 25%)
-            col_left = sub - ia % sub
-            for i in range(ia, ib):
-                if col_left == 0:
-                    col += 1
-                    col_left = sub
-                col_left -= 1
-                if i >= fa and i < fb:  # the whole texel lies inside: no clipping needed
-                    a, cx, cy = 1.0, i + 0.5, j + 0.5
-                else:
-                    q = _clip(poly, m, band, 0, float(i), True)
-                    q = _clip(band, q, piece, 0, float(i + 1), False)
-                    a, cx, cy = (0.0, 0.0, 0.0)
-                    if q >= 3:
-                        a, cx, cy = _area_centroid(piece, q)
-                    a = abs(a)
-                if keep_triangle:
-                    triangle[k] = t
-                if a > 0.0:
-                    texel[k] = row_texel + col
-                    area[k] = a * inv_sub2
-                    px = cx - x0
-                    py = cy - yv0
-                    bary[k, 0] = (px * e2y - py * e2x) * inv_det
-                    bary[k, 1] = (e1x * py - e1y * px) * inv_det
-                else:
-                    texel[k] = -1
-                    area[k] = 0.0
-                    bary[k, 0] = 0.0
-                    bary[k, 1] = 0.0
-                k += 1
+            # The whole cells [lo, hi) in one loop without branches, which vectorises, and the pieces at either end
+            # clipped in _write_pieces (16 samples, Spot 2048²: 0.25 -> 0.14 s CPU time, the same fragments)
+            lo = min(max(fa, ia), ib)
+            hi = max(min(fb, ib), lo)
+            k = _write_pieces(poly, m, band, piece, t, ia, lo, j, k, x0, yv0, e1x, e1y, e2x, e2y, inv_det,
+                              inv_sub, inv_sub2, row_texel, texel, area, triangle, bary, keep_triangle)
+            cy = j + 0.5
+            py = cy - yv0
+            base = np.uint64(k - lo)  # (wraps when k < lo; base + i does not)
+            for i0 in range(lo, hi):
+                i = np.uint64(i0)
+                cx = i0 + 0.5
+                px = cx - x0
+                texel[base + i] = row_texel + np.int64(cx * inv_sub)
+                area[base + i] = a32
+                flat[np.uint64(2) * (base + i)] = (px * e2y - py * e2x) * inv_det
+                flat[np.uint64(2) * (base + i) + np.uint64(1)] = (e1x * py - e1y * px) * inv_det
+            if keep_triangle:
+                for kk in range(k, k + hi - lo):
+                    triangle[kk] = t
+            k += hi - lo
+            k = _write_pieces(poly, m, band, piece, t, hi, ib, j, k, x0, yv0, e1x, e1y, e2x, e2y, inv_det,
+                              inv_sub, inv_sub2, row_texel, texel, area, triangle, bary, keep_triangle)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _write_pieces(poly, m, band, piece, t, ia, ib, j, k, x0, yv0, e1x, e1y, e2x, e2y, inv_det, inv_sub, inv_sub2,
+                  row_texel, texel, area, triangle, bary, keep_triangle):
+    """Cells [ia, ib) of row j, each clipped to the band polygon poly[:m]; returns the next fragment index."""
+    for i in range(ia, ib):
+        q = _clip(poly, m, band, 0, float(i), True)
+        q = _clip(band, q, piece, 0, float(i + 1), False)
+        a, cx, cy = (0.0, 0.0, 0.0)
+        if q >= 3:
+            a, cx, cy = _area_centroid(piece, q)
+        a = abs(a)
+        if keep_triangle:
+            triangle[k] = t
+        if a > 0.0:
+            texel[k] = row_texel + np.int64((i + 0.5) * inv_sub)
+            area[k] = a * inv_sub2
+            px = cx - x0
+            py = cy - yv0
+            bary[k, 0] = (px * e2y - py * e2x) * inv_det
+            bary[k, 1] = (e1x * py - e1y * px) * inv_det
+        else:
+            texel[k] = -1
+            area[k] = 0.0
+            bary[k, 0] = 0.0
+            bary[k, 1] = 0.0
+        k += 1
+    return k
 
 
 def debug_image(corner_uvs: np.ndarray, width: int, height: int, max_side: int = 4096) -> np.ndarray:
