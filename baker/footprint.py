@@ -838,7 +838,8 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
     ua, va = corners[1, 0] - u0, corners[1, 1] - v0
     ub, vb = corners[2, 0] - u0, corners[2, 1] - v0
     # the rays as the walk sets them up (raycast._cast_samples); best t in row 6, -1 where there is no ray; the
-    # best triangle (-1: none yet) and its barycentrics in rows 7 to 9. Gathered first, then set up from local arrays and the corners held in scalars: that loop vectorises.
+    # best triangle (-1: none yet) and its barycentrics in rows 7 to 9. Gathered first, then set up from local
+    # arrays and the corners held in scalars: that loop vectorises.
     src_b = np.empty((3, held))
     for r in range(held):
         f = f_row + r
