@@ -477,6 +477,9 @@ def _project(x, y, z, low, nrm, fr):
 
 _BLOCK = 1 << 16  # samples of one low triangle whose rays are held at once (a quad's triangle has millions)
 _FAR = 1 << 30  # a box without bounds
+# A box of at most this many cells is tested whole, without its rows' spans: the 1.3M-triangle sphere's boxes
+# hold 13 cells (4 rows), and a span cost more than the tests it spared (its cast 28% less CPU time; the same hits)
+_SMALL_BOX = 32
 
 
 @njit(cache=True, nogil=True, inline="always", error_model="numpy")
@@ -931,11 +934,15 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
         e1x, e1y, e1z = records[h, R_E1X], records[h, R_E1Y], records[h, R_E1Z]
         e2x, e2y, e2z = records[h, R_E2X], records[h, R_E2Y], records[h, R_E2Z]
         hf = np.float64(h)
+        small = (r_hi - r_lo + 1) * (c_hi - c_lo + 1) <= _SMALL_BOX
         for j in range(r_lo, r_hi + 1):
-            ia, ib = _span(shapes[p], j - boxes[p, 2])
             first_col = row_ia[j - ja]
-            lo = max(c_lo, boxes[p, 0] + ia, first_col)
-            hi = min(c_hi, boxes[p, 0] + ib, row_ib[j - ja] - 1)
+            lo = max(c_lo, first_col)
+            hi = min(c_hi, row_ib[j - ja] - 1)
+            if not small:  # (the test is exact: the span only spares tests)
+                ia, ib = _span(shapes[p], j - boxes[p, 2])
+                lo = max(lo, boxes[p, 0] + ia)
+                hi = min(hi, boxes[p, 0] + ib)
             shift = row_first[j - ra] - first_col
             for r0 in range(lo + shift, hi + shift + 1):
                 # _test without branches, so that the loop vectorises: a ray keeps its best unless this triangle

@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 
+from baker import footprint
 from baker.footprint import NOT_CAST, cast_footprint, pair_triangles
 from baker.fragment import fragment, texel_coordinates
 from baker.mesh import Mesh, smooth_normals
@@ -86,10 +87,14 @@ def test_hits_match_a_brute_force_first_hit(sphere_pair, size, sub, rows):
 
 @pytest.mark.parametrize("size,sub,front,back", [(128, 1, 0.08, 0.08), (64, 2, 0.05, 0.12), (64, 4, 0.12, 0.02)])
 def test_same_hits_as_the_walk(sphere_pair, size, sub, front, back):
-    frags, _, by_footprint, walked = both(*sphere_pair, size, sub, front, back)
+    frags, pairs, by_footprint, walked = both(*sphere_pair, size, sub, front, back)
     for a, b in zip(by_footprint, walked):
         np.testing.assert_array_equal(a, b)
     assert (by_footprint[3] == 1).mean() > 0.9
+    if sub == 4:  # boxes tested whole and boxes tested by their rows' spans
+        b = pairs.boxes.astype(np.int64)
+        cells = np.maximum(b[:, 1] - b[:, 0] + 1, 0) * np.maximum(b[:, 3] - b[:, 2] + 1, 0)
+        assert (cells <= footprint._SMALL_BOX).sum() > 1000 and (cells > footprint._SMALL_BOX).sum() > 100
 
 
 def test_ignore_backfaces_as_the_walk():
