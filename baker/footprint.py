@@ -141,7 +141,7 @@ def pair_triangles(low_corners: np.ndarray, low_normals: np.ndarray, positions: 
     everyone = np.arange(n_high, dtype=np.int64)
     found = np.empty(n_high * _CAP, np.int32)
     total = np.zeros(n_high, np.int64)
-    _pair_pass(positions, triangles, low_corners, frames, suitable, cell_lo, lo, cell, dims, cell_starts,
+    _pair_pass(positions, triangles, low_corners, frames, suitable, boxes, cell_lo, lo, cell, dims, cell_starts,
                cell_low, reach, everyone, everyone * _CAP, _CAP, found, total, True)
     h_starts = np.zeros(n_high + 1, np.int64)
     np.cumsum(total, out=h_starts[1:])
@@ -151,7 +151,7 @@ def pair_triangles(low_corners: np.ndarray, low_normals: np.ndarray, positions: 
     _copy_found(found, total, h_starts, ragged)
     more = np.flatnonzero(total > _CAP)
     if len(more):
-        _pair_pass(positions, triangles, low_corners, frames, suitable, cell_lo, lo, cell, dims, cell_starts,
+        _pair_pass(positions, triangles, low_corners, frames, suitable, boxes, cell_lo, lo, cell, dims, cell_starts,
                    cell_low, reach, more, h_starts[more], 1 << 62, ragged, total, False)
     del found
     chunks = max(1, min(n_high // 4096, 8 * get_num_threads()))
@@ -346,7 +346,7 @@ def _gather(positions, triangles, h, out):
 
 
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
-def _pair_pass(positions, triangles, low_corners, frames, suitable, cell_lo, lo, cell, dims, cell_starts,
+def _pair_pass(positions, triangles, low_corners, frames, suitable, boxes, cell_lo, lo, cell, dims, cell_starts,
                cell_low, reach, which, out_at, cap, out, total, count):
     """For high triangles which[i]: the low triangles whose prisms they may meet, the first `cap` of them
     into out[out_at[i]:], and (with count) how many there are into total[which[i]]."""
@@ -368,6 +368,9 @@ def _pair_pass(positions, triangles, low_corners, frames, suitable, cell_lo, lo,
                 finite = finite and abs(h_lo[k]) < math.inf and abs(h_hi[k]) < math.inf
             if not finite or not _cell_range(h_lo, h_hi, lo, cell, dims, a_lo, a_hi):
                 continue
+            # H's box against each prism's first (half the candidates fail it): grown by a hair for hits up to
+            # _BARY_EPS outside H
+            slack = 1e-6 * (h_hi[0] - h_lo[0] + h_hi[1] - h_lo[1] + h_hi[2] - h_lo[2])
             got = 0
             for x in range(a_lo[0], a_hi[0] + 1):
                 for y in range(a_lo[1], a_hi[1] + 1):
@@ -378,6 +381,10 @@ def _pair_pass(positions, triangles, low_corners, frames, suitable, cell_lo, lo,
                             # each (H, L) once: in the first cell both boxes share
                             if (x != max(a_lo[0], cell_lo[t, 0]) or y != max(a_lo[1], cell_lo[t, 1])
                                     or z != max(a_lo[2], cell_lo[t, 2])):
+                                continue
+                            if not ((h_hi[0] + slack >= boxes[t, 0, 0]) & (h_lo[0] - slack <= boxes[t, 1, 0])
+                                    & (h_hi[1] + slack >= boxes[t, 0, 1]) & (h_lo[1] - slack <= boxes[t, 1, 1])
+                                    & (h_hi[2] + slack >= boxes[t, 0, 2]) & (h_lo[2] - slack <= boxes[t, 1, 2])):
                                 continue
                             if not _may_meet(hc, low_corners, frames, t, reach):
                                 continue
