@@ -92,12 +92,13 @@ class Pairs:
 
 def _high(positions, triangles):
     positions = np.ascontiguousarray(positions, np.float64)
-    triangles = np.ascontiguousarray(triangles, np.int64)
+    triangles = np.asarray(triangles)
     if positions.ndim != 2 or positions.shape[1] != 3 or triangles.ndim != 2 or triangles.shape[1] != 3:
         raise ValueError("high positions must be (V, 3) and triangles (T, 3)")
     if len(triangles) and not (triangles.min() >= 0 and triangles.max() < len(positions)):
         raise ValueError("high triangle index out of range")
-    return positions, triangles
+    # int32, as meshes hold them: a copy to int64 cost 8 ms a call for 1.3M triangles, twice a bake
+    return positions, np.ascontiguousarray(triangles, np.int32)
 
 
 def pair_triangles(low_corners: np.ndarray, low_normals: np.ndarray, positions: np.ndarray,
