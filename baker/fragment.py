@@ -266,7 +266,7 @@ def _write_run(xy, gw, y0, y1, sub, width, starts, first, last, inv_sub, inv_sub
             # clipped in _write_pieces (16 samples, Spot 2048²: 0.25 -> 0.14 s CPU time, the same fragments)
             lo = min(max(fa, ia), ib)
             hi = max(min(fb, ib), lo)
-            k = _write_pieces(poly, m, band, piece, t, ia, lo, j, k, x0, yv0, e1x, e1y, e2x, e2y, inv_det,
+            k = _write_pieces(poly, m, band, piece, t, ia, lo, k, x0, yv0, e1x, e1y, e2x, e2y, inv_det,
                               inv_sub, inv_sub2, row_texel, texel, area, triangle, bary, keep_triangle)
             cy = j + 0.5
             py = cy - yv0
@@ -283,14 +283,14 @@ def _write_run(xy, gw, y0, y1, sub, width, starts, first, last, inv_sub, inv_sub
                 for kk in range(k, k + hi - lo):
                     triangle[kk] = t
             k += hi - lo
-            k = _write_pieces(poly, m, band, piece, t, hi, ib, j, k, x0, yv0, e1x, e1y, e2x, e2y, inv_det,
+            k = _write_pieces(poly, m, band, piece, t, hi, ib, k, x0, yv0, e1x, e1y, e2x, e2y, inv_det,
                               inv_sub, inv_sub2, row_texel, texel, area, triangle, bary, keep_triangle)
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _write_pieces(poly, m, band, piece, t, ia, ib, j, k, x0, yv0, e1x, e1y, e2x, e2y, inv_det, inv_sub, inv_sub2,
+def _write_pieces(poly, m, band, piece, t, ia, ib, k, x0, yv0, e1x, e1y, e2x, e2y, inv_det, inv_sub, inv_sub2,
                   row_texel, texel, area, triangle, bary, keep_triangle):
-    """Cells [ia, ib) of row j, each clipped to the band polygon poly[:m]; returns the next fragment index."""
+    """Cells [ia, ib) of the band polygon poly[:m]'s row, each clipped to it; returns the next fragment index."""
     for i in range(ia, ib):
         q = _clip(poly, m, band, 0, float(i), True)
         q = _clip(band, q, piece, 0, float(i + 1), False)
