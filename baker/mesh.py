@@ -39,6 +39,8 @@ class Mesh:
     materials: list[Material] = field(default_factory=lambda: [Material()])
     source: str = ""
     stats: dict = field(default_factory=dict)  # loader counts: degenerate_dropped, ngons_triangulated, ...
+    # what `derived` made, for a mesh that is never modified (baker.io.keep_loaded_meshes); None: make afresh
+    kept: dict | None = field(default=None, repr=False)
 
     def __post_init__(self):
         t = len(self.triangles)
@@ -57,8 +59,22 @@ class Mesh:
         """(T, 3, 3) float64."""
         return self.positions[self.triangles]
 
+    def derived(self, name: str, make):
+        """make(), the arrays of this mesh's own that a bake derives (the cast's triangle records, the bounds):
+        made once and kept with a kept mesh, whose arrays nobody modifies; made afresh for any other. A warm
+        daemon bake of the 1.3M-triangle sphere spent 35 to 50 ms of its 0.8 s on the two."""
+        if self.kept is None:
+            return make()
+        if name not in self.kept:
+            self.kept[name] = make()
+        return self.kept[name]
+
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Bounds of the vertices that triangles use (all of them when there are no triangles)."""
+        lo, hi = self.derived("bounds", self._bounds)
+        return lo.copy(), hi.copy()
+
+    def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
         used = np.zeros(len(self.positions), bool)
         used[self.triangles] = True  # a mask, not np.unique: 0.22 s -> 0.02 s per call on 1.3M triangles
         points = self.positions if used.all() or not len(self.triangles) else self.positions[used]

@@ -220,7 +220,8 @@ def bake(low: Mesh, high: Mesh, settings: BakeSettings, *, cage: Mesh | None = N
             pairs = pair_triangles(low_corners, low_normals, high.positions, high.triangles, front, back,
                                    FOOTPRINT_PAIRS_PER_TRIANGLE * high.triangle_count + FOOTPRINT_PAIRS_MIN)
             if pairs is not None:
-                records = grid.records if grid is not None else mesh_records(high.positions, high.triangles)
+                records = grid.records if grid is not None else high.derived(
+                    "records", lambda: mesh_records(high.positions, high.triangles))
     needs_grid = pairs is None or not pairs.suitable.all()
     plan = group_grids = None
     if needs_grid:

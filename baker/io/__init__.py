@@ -76,16 +76,18 @@ def keep_loaded_meshes(budget_bytes: int) -> None:
     go first), and hand one out again while its file is unchanged: the same device, inode, size and modification
     time. For the bake daemon, whose users bake the same high-poly mesh again and again (parsing the 1.3M-triangle
     sphere's OBJ took 0.45 s of a 1.6 s warm bake). Only meshes that need nothing but their own file are kept: no textures, no
-    material values (an OBJ's .mtl can change beside it). Callers must not modify a mesh they are given."""
+    material values (an OBJ's .mtl can change beside it). Callers must not modify a mesh they are given: what a bake
+    derives from a kept mesh alone is kept with it too (`Mesh.derived`), and counts against the budget."""
     global _kept, _kept_budget
     _kept = {} if _kept is None else _kept
     _kept_budget = int(budget_bytes)
 
 
 def _mesh_bytes(mesh) -> int:
-    return sum(a.nbytes for a in (mesh.positions, mesh.triangles, mesh.corner_normals, mesh.corner_uvs,
-                                  mesh.corner_colors, mesh.face_ids, mesh.mesh_ids, mesh.material_ids)
-               if a is not None)
+    derived = [a for value in (mesh.kept or {}).values() for a in (value if isinstance(value, tuple) else (value,))]
+    return sum(getattr(a, "nbytes", 0) for a in (mesh.positions, mesh.triangles, mesh.corner_normals,
+                                                 mesh.corner_uvs, mesh.corner_colors, mesh.face_ids, mesh.mesh_ids,
+                                                 mesh.material_ids, *derived))
 
 
 def _self_contained(mesh) -> bool:
@@ -120,6 +122,7 @@ def load_mesh(path: str | os.PathLike, *, require_uvs: bool = False, role: str =
         mesh = _read(path, require_uvs, role, uv_set)
         if not (_self_contained(mesh) and _mesh_bytes(mesh) <= _kept_budget):
             return mesh
+        mesh.kept = {}
     _kept[key] = mesh  # the newest last
     while sum(_mesh_bytes(m) for m in _kept.values()) > _kept_budget:
         del _kept[next(iter(_kept))]

@@ -1143,3 +1143,35 @@ def test_kept_meshes_are_handed_out_again_until_their_file_changes(tmp_path, mon
     bio.keep_loaded_meshes(16)
     assert bio.load_mesh(path) is not bio.load_mesh(path)
     assert bio._kept == {}
+
+
+def test_what_a_bake_derives_is_kept_with_a_kept_mesh_only(tmp_path, monkeypatch):
+    """Mesh.derived: made once for a kept mesh (and counted against the budget), every time for another; the
+    bounds it keeps are the vertices' own, and a caller cannot change the kept ones through its copy."""
+    import baker.io as bio
+
+    monkeypatch.setattr(bio, "_kept", None)
+    monkeypatch.setattr(bio, "_kept_budget", 0)
+    path = tmp_path / "tri.obj"
+    path.write_text("v 0 0 0\nv 3 0 -1\nv 0 2 5\nf 1 2 3\n")
+    made = []
+
+    def make():
+        made.append(1)
+        return np.zeros(1000)
+
+    loose = bio.load_mesh(path)
+    loose.derived("x", make), loose.derived("x", make)
+    assert len(made) == 2 and loose.kept is None
+    bio.keep_loaded_meshes(1 << 20)
+    kept = bio.load_mesh(path)
+    before = bio._mesh_bytes(kept)
+    assert kept.derived("x", make) is kept.derived("x", make) and len(made) == 3
+    assert bio._mesh_bytes(kept) == before + 8000
+    lo, hi = kept.bounds()
+    assert lo.tolist() == [0, 0, -1] and hi.tolist() == [3, 2, 5]
+    lo -= 10
+    assert kept.bounds()[0].tolist() == [0, 0, -1]
+    bio.keep_loaded_meshes(before + 4000)  # the derived array no longer fits: the next load evicts the mesh
+    bio.load_mesh(path)
+    assert bio._kept == {} and bio.load_mesh(path) is not kept
