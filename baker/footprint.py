@@ -11,7 +11,7 @@ a region of L's sample grid found two ways, each proven to hold every such sampl
   reach its legs and ears from low triangles 0.1 across whose normals turn 20° and more.
 
 The samples in both regions' boxes, row by row within the smaller region (`_span`; a box of at most _SMALL_BOX
-cells whole), get the walk's own exact test: about 5 tests per sample on the sphere at 2048² (3.3 within the
+cells whole, and a narrow one as one gathered vector), get the walk's own exact test: about 5 tests per sample on the sphere at 2048² (3.3 within the
 spans, which cost more than the tests they spared), 1.9 on Spot at 2048² with 16 samples (36.7 with the
 projection's box alone). A sample whose ray has hit the surface above a high triangle that lies wholly below
 L's plane skips that triangle. No voxel grid is built at all.
@@ -489,6 +489,7 @@ _FAR = 1 << 30  # a box without bounds
 # A box of at most this many cells is tested whole, without its rows' spans: the 1.3M-triangle sphere's boxes
 # hold 13 cells (4 rows), and a span cost more than the tests it spared (its cast 28% less CPU time; the same hits)
 _SMALL_BOX = 32
+_NARROW = 7  # a small box at most this many cells wide is tested as one gathered vector (`_cast_block`)
 
 
 @njit(cache=True, nogil=True, inline="always", error_model="numpy")
@@ -824,6 +825,28 @@ def _test(records, h, ray, r, tmax, tol, skip_back):
 
 
 @njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def _nearer(best, ox, oy, oz, dx, dy, dz, rnx, rny, rnz, v0x, v0y, v0z, e1x, e1y, e1z, e2x, e2y, e2z, t_least, tmax,
+            tol, skip_back):
+    """_test without branches, for the loops that vectorise: whether the ray (origin, direction) meets the
+    triangle nearer than its best t so far, and (t, b1, b2) of that hit, computed whatever the answer. Every value
+    is computed before it is chosen: loads behind a choice kept LLVM from vectorising."""
+    wx, wy, wz = ox - v0x, oy - v0y, oz - v0z
+    facing = rnx * dx + rny * dy + rnz * dz
+    den = abs(facing)
+    num = -(rnx * wx + rny * wy + rnz * wz)
+    num = num if facing >= 0.0 else -num
+    b1 = den * (e1x * wx + e1y * wy + e1z * wz) + num * (e1x * dx + e1y * dy + e1z * dz)
+    b2 = den * (e2x * wx + e2y * wy + e2z * wz) + num * (e2x * dx + e2y * dy + e2z * dz)
+    eps = _BARY_EPS * den
+    ok = ((best >= 0.0) & (not (best < t_least)) & (den > 0.0) & (num >= -tol * den)
+          & (num <= (tmax + tol) * den) & (num < best * den) & (b1 >= -eps) & (b2 >= -eps)
+          & (b1 + b2 <= den + eps) & ((facing <= 0.0) | (not skip_back)))  # −d is the low normal
+    inv = 1.0 / den
+    t_new = num * inv
+    return ok, (t_new if t_new > 0.0 else 0.0), b1 * inv, b2 * inv
+
+
+@njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri, records, low_pos, nrm, corners, bary,
                 texel, front, tmax, tol, skip_back, hit_tri, hit_bary, hit_dist, hit_kind, counts, largest, hist_back,
                 hist_scale):
@@ -864,7 +887,13 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
     n0x, n0y, n0z = np.float64(nrm[0, 0]), np.float64(nrm[0, 1]), np.float64(nrm[0, 2])
     n1x, n1y, n1z = np.float64(nrm[1, 0]), np.float64(nrm[1, 1]), np.float64(nrm[1, 2])
     n2x, n2y, n2z = np.float64(nrm[2, 0]), np.float64(nrm[2, 1]), np.float64(nrm[2, 2])
-    ray = np.empty((10, held))
+    ray = np.empty((10, held + 1))
+    ray[:, held] = 0.0
+    ray[6, held] = -1.0  # a spare column without a ray, the padding of a narrow box's gathered tests
+    q_at = np.empty(_SMALL_BOX + 4, np.int64)
+    q_ray = np.empty((7, _SMALL_BOX + 4))
+    q_ok = np.empty(_SMALL_BOX + 4, np.bool_)
+    q_hit = np.empty((3, _SMALL_BOX + 4))
     for r in range(held):
         b1 = src_b[0, r]
         b2 = src_b[1, r]
@@ -944,6 +973,36 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
         e2x, e2y, e2z = records[h, R_E2X], records[h, R_E2Y], records[h, R_E2Z]
         hf = np.float64(h)
         small = (r_hi - r_lo + 1) * (c_hi - c_lo + 1) <= _SMALL_BOX
+        if small and c_hi - c_lo < _NARROW:
+            # A narrow box's rows are too short for the vector loop below: its rays are gathered, tested as one
+            # vector (padded with the spare column to a multiple of 4) and the hits written back. The sphere's
+            # boxes are 3 or 4 cells wide: its cast 15 to 18% less CPU time (Spot's at 16 samples within ±4%), the
+            # same hits. (Gathered straight into the test, LLVM would not vectorise it.)
+            n_q = 0
+            for j in range(r_lo, r_hi + 1):
+                first_col = row_ia[j - ja]
+                shift = row_first[j - ra] - first_col
+                for r0 in range(max(c_lo, first_col) + shift, min(c_hi, row_ib[j - ja] - 1) + shift + 1):
+                    q_at[n_q] = r0
+                    n_q += 1
+            n_pad = (n_q + 3) & ~3
+            q_at[n_q:n_pad] = held
+            for q in range(n_pad):
+                r = np.uint64(q_at[q])
+                for k in range(7):
+                    q_ray[k, q] = ray[k, r]
+            for q in range(n_pad):
+                q_ok[q], q_hit[0, q], q_hit[1, q], q_hit[2, q] = _nearer(
+                    q_ray[6, q], q_ray[0, q], q_ray[1, q], q_ray[2, q], q_ray[3, q], q_ray[4, q], q_ray[5, q], rnx,
+                    rny, rnz, v0x, v0y, v0z, e1x, e1y, e1z, e2x, e2y, e2z, t_least, tmax, tol, skip_back)
+            for q in range(n_q):
+                if q_ok[q]:
+                    r = np.uint64(q_at[q])
+                    ray[6, r] = q_hit[0, q]
+                    ray[7, r] = hf
+                    ray[8, r] = q_hit[1, q]
+                    ray[9, r] = q_hit[2, q]
+            continue
         for j in range(r_lo, r_hi + 1):
             first_col = row_ia[j - ja]
             lo = max(c_lo, first_col)
@@ -954,32 +1013,17 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
                 hi = min(hi, boxes[p, 0] + ib)
             shift = row_first[j - ra] - first_col
             for r0 in range(lo + shift, hi + shift + 1):
-                # _test without branches, so that the loop vectorises: a ray keeps its best unless this triangle
-                # is nearer. Each entry is read before any store, every value is computed before it is chosen,
-                # and the index is unsigned: numba's select for negative indices, and loads behind a choice, kept
-                # LLVM from vectorising (measured: tests 25 to 30% faster, the same hits bit for bit)
+                # a ray keeps its best unless this triangle is nearer. Each entry is read before any store and the
+                # index is unsigned: numba's select for negative indices kept LLVM from vectorising (measured:
+                # tests 25 to 30% faster, the same hits bit for bit)
                 r = np.uint64(r0)
                 best = ray[6, r]
                 h_old = ray[7, r]
                 c1_old = ray[8, r]
                 c2_old = ray[9, r]
-                dx, dy, dz = ray[3, r], ray[4, r], ray[5, r]
-                wx, wy, wz = ray[0, r] - v0x, ray[1, r] - v0y, ray[2, r] - v0z
-                facing = rnx * dx + rny * dy + rnz * dz
-                den = abs(facing)
-                num = -(rnx * wx + rny * wy + rnz * wz)
-                num = num if facing >= 0.0 else -num
-                b1 = den * (e1x * wx + e1y * wy + e1z * wz) + num * (e1x * dx + e1y * dy + e1z * dz)
-                b2 = den * (e2x * wx + e2y * wy + e2z * wz) + num * (e2x * dx + e2y * dy + e2z * dz)
-                eps = _BARY_EPS * den
-                ok = ((best >= 0.0) & (not (best < t_least)) & (den > 0.0) & (num >= -tol * den)
-                      & (num <= (tmax + tol) * den) & (num < best * den) & (b1 >= -eps) & (b2 >= -eps)
-                      & (b1 + b2 <= den + eps) & ((facing <= 0.0) | (not skip_back)))  # −d is the low normal
-                inv = 1.0 / den
-                t_new = num * inv
-                t_new = t_new if t_new > 0.0 else 0.0
-                c1_new = b1 * inv
-                c2_new = b2 * inv
+                ok, t_new, c1_new, c2_new = _nearer(best, ray[0, r], ray[1, r], ray[2, r], ray[3, r], ray[4, r],
+                                                    ray[5, r], rnx, rny, rnz, v0x, v0y, v0z, e1x, e1y, e1z, e2x, e2y,
+                                                    e2z, t_least, tmax, tol, skip_back)
                 ray[6, r] = t_new if ok else best
                 ray[7, r] = hf if ok else h_old
                 ray[8, r] = c1_new if ok else c1_old

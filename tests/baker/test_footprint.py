@@ -91,10 +91,14 @@ def test_same_hits_as_the_walk(sphere_pair, size, sub, front, back):
     for a, b in zip(by_footprint, walked):
         np.testing.assert_array_equal(a, b)
     assert (by_footprint[3] == 1).mean() > 0.9
-    if sub == 4:  # boxes tested whole and boxes tested by their rows' spans
+    if sub == 4:  # boxes tested by their rows' spans, whole by rows, and whole as one gathered vector (narrow)
         b = pairs.boxes.astype(np.int64)
-        cells = np.maximum(b[:, 1] - b[:, 0] + 1, 0) * np.maximum(b[:, 3] - b[:, 2] + 1, 0)
-        assert (cells <= footprint._SMALL_BOX).sum() > 1000 and (cells > footprint._SMALL_BOX).sum() > 100
+        width = np.maximum(b[:, 1] - b[:, 0] + 1, 0)
+        cells = width * np.maximum(b[:, 3] - b[:, 2] + 1, 0)
+        small = cells <= footprint._SMALL_BOX
+        assert (small & (cells > 0) & (width <= footprint._NARROW)).sum() > 1000
+        assert (small & (width > footprint._NARROW)).sum() > 100
+        assert (~small).sum() > 100
 
 
 def test_ignore_backfaces_as_the_walk():
