@@ -143,7 +143,7 @@ def pair_triangles(low_corners: np.ndarray, low_normals: np.ndarray, positions: 
     everyone = np.arange(n_high, dtype=np.int64)
     found = np.empty(n_high * _CAP, np.int32)
     total = np.zeros(n_high, np.int64)
-    _pair_pass(positions, triangles, low_corners, frames, suitable, boxes, cell_lo, lo, cell, dims, cell_starts,
+    _pair_pass(positions, triangles, low_corners, frames, boxes, cell_lo, cell_hi, lo, cell, dims, cell_starts,
                cell_low, reach, everyone, everyone * _CAP, _CAP, found, total, True)
     h_starts = np.zeros(n_high + 1, np.int64)
     np.cumsum(total, out=h_starts[1:])
@@ -153,7 +153,7 @@ def pair_triangles(low_corners: np.ndarray, low_normals: np.ndarray, positions: 
     _copy_found(found, total, h_starts, ragged)
     more = np.flatnonzero(total > _CAP)
     if len(more):
-        _pair_pass(positions, triangles, low_corners, frames, suitable, boxes, cell_lo, lo, cell, dims, cell_starts,
+        _pair_pass(positions, triangles, low_corners, frames, boxes, cell_lo, cell_hi, lo, cell, dims, cell_starts,
                    cell_low, reach, more, h_starts[more], 1 << 62, ragged, total, False)
     del found
     chunks = max(1, min(n_high // 4096, 8 * get_num_threads()))
@@ -308,93 +308,178 @@ def _low_cells(boxes, suitable, lo, cell, dims, cell_lo, cell_hi):
     return starts, items
 
 
+# High triangles are paired a cluster at a time: _CLUSTER consecutive ones, which lie close together in scans and
+# subdivided meshes. A cluster's box finds the low triangles near it once, and each of those is tested against the
+# cluster's triangles in one vector loop (for the 1.3M-triangle sphere this pass took 47 to 57% less CPU time than
+# one triangle at a time with branches, pair_triangles 43% less; the same pairs). A cluster whose box spans more
+# than _CLUSTER_CELLS coarse cells (its triangles lie apart) is paired triangle by triangle, by the same test.
+_CLUSTER = 16
+_CLUSTER_CELLS = 8
+
+
 @njit(cache=True, nogil=True, inline="always")
-def _may_meet(hc, low_corners, frames, t, reach):
-    """Whether high triangle hc (3, 3) may meet low triangle t's prism (conservative)."""
-    p0 = low_corners[t, 0]
-    nx, ny, nz = frames[t, F_N], frames[t, F_N + 1], frames[t, F_N + 2]
-    h_lo = math.inf
-    h_hi = -math.inf
-    for j in range(3):
-        h = (hc[j, 0] - p0[0]) * nx + (hc[j, 1] - p0[1]) * ny + (hc[j, 2] - p0[2]) * nz
-        h_lo = min(h_lo, h)
-        h_hi = max(h_hi, h)
+def _corners(positions, triangles, which, i0, m, lo, cell, dims, q, box, k_lo, k_hi):
+    """High triangles which[i0:i0 + m]: their corners into q (9, m), coordinate by coordinate; their boxes into
+    box[0:6] and the coarse cells these meet into box[6:12] (as _cell_range, in floats; box[6] is −1 for a
+    triangle outside the grid or not finite); the cluster's box into k_lo, k_hi. Returns whether it is finite."""
+    for i in range(m):
+        h = which[i0 + i]
+        for j in range(3):
+            v = triangles[h, j]
+            q[3 * j, i] = positions[v, 0]
+            q[3 * j + 1, i] = positions[v, 1]
+            q[3 * j + 2, i] = positions[v, 2]
+    finite = True
+    for k in range(3):
+        lo_k = math.inf
+        hi_k = -math.inf
+        for i in range(m):
+            a = min(q[k, i], q[3 + k, i], q[6 + k, i])
+            b = max(q[k, i], q[3 + k, i], q[6 + k, i])
+            box[k, i] = a
+            box[3 + k, i] = b
+            ca = math.floor((a - lo[k]) / cell)
+            cb = math.floor((b - lo[k]) / cell)
+            finite_i = (abs(q[k, i]) < math.inf) & (abs(q[3 + k, i]) < math.inf) & (abs(q[6 + k, i]) < math.inf)
+            inside = (cb >= 0.0) & (ca < dims[k]) & finite_i  # (min and max can pass over a NaN)
+            box[6 + k, i] = min(max(ca, 0.0), dims[k] - 1.0) if inside else -1.0
+            box[9 + k, i] = min(max(cb, 0.0), dims[k] - 1.0)
+            lo_k = min(lo_k, a)
+            hi_k = max(hi_k, b)
+        k_lo[k] = lo_k
+        k_hi[k] = hi_k
+        finite = finite and abs(lo_k) < math.inf and abs(hi_k) < math.inf
+    for i in range(m):
+        box[6, i] = box[6, i] if (box[7, i] >= 0.0) & (box[8, i] >= 0.0) else -1.0
+    return finite
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _lows_near(k_lo, k_hi, lo, cell, dims, a_lo, a_hi, cell_starts, cell_low, cell_lo, boxes, max_cells, cands):
+    """The low triangles whose prism boxes meet the box [k_lo, k_hi] (grown by a hair for hits up to _BARY_EPS
+    outside H) into cands, each once; their count, or −1 where the box spans more than max_cells coarse cells."""
+    if not _cell_range(k_lo, k_hi, lo, cell, dims, a_lo, a_hi):
+        return 0
+    if (a_hi[0] - a_lo[0] + 1) * (a_hi[1] - a_lo[1] + 1) * (a_hi[2] - a_lo[2] + 1) > max_cells:
+        return -1
+    slack = 1e-6 * (k_hi[0] - k_lo[0] + k_hi[1] - k_lo[1] + k_hi[2] - k_lo[2])
+    n_c = 0
+    for x in range(a_lo[0], a_hi[0] + 1):
+        for y in range(a_lo[1], a_hi[1] + 1):
+            for z in range(a_lo[2], a_hi[2] + 1):
+                cidx = (x * dims[1] + y) * dims[2] + z
+                for kk in range(cell_starts[cidx], cell_starts[cidx + 1]):
+                    t = cell_low[kk]
+                    # each low triangle once: in the first cell both boxes share
+                    if (x != max(a_lo[0], cell_lo[t, 0]) or y != max(a_lo[1], cell_lo[t, 1])
+                            or z != max(a_lo[2], cell_lo[t, 2])):
+                        continue
+                    if ((k_hi[0] + slack >= boxes[t, 0, 0]) & (k_lo[0] - slack <= boxes[t, 1, 0])
+                            & (k_hi[1] + slack >= boxes[t, 0, 1]) & (k_lo[1] - slack <= boxes[t, 1, 1])
+                            & (k_hi[2] + slack >= boxes[t, 0, 2]) & (k_lo[2] - slack <= boxes[t, 1, 2])):
+                        cands[n_c] = t
+                        n_c += 1
+    return n_c
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _pair_lows(q, box, i_a, i_b, cands, n_c, low_corners, frames, boxes, cell_lo, cell_hi, reach, meet, got, out,
+               out_at, i0, cap):
+    """Each of low triangles cands[:n_c] against high triangles i_a .. i_b − 1 of the cluster (`_corners`), without
+    branches: it is appended to the list of each H that may meet its prism (conservative), by three tests. H's
+    box (grown by a hair) meets the prism's, in a coarse cell of both (the grid's own rule). H's corner heights over
+    L's plane reach into ±reach. No edge line of L in the plane, moved out by reach · tan θ, has all of H's feet
+    beyond it (θ: the largest angle between a corner normal and L's normal, which bounds every interpolated
+    normal's too; the shift uses the largest height of H within the slab)."""
     tol = 1e-9 * reach + 1e-300
-    if not (h_lo <= reach + tol and h_hi >= -reach - tol):
-        return False
-    # |height| of the part of H inside the slab, times tan θ: how far its plane projection may lie off L
-    shift = min(reach, max(abs(h_lo), abs(h_hi))) * frames[t, F_TAN] * 1.0001 + tol
-    g0, g1, g2 = frames[t, F_GN0], frames[t, F_GN1], frames[t, F_GN2]
-    out0 = True
-    out1 = True
-    out2 = True
-    for j in range(3):
-        wx, wy, wz = hc[j, 0] - p0[0], hc[j, 1] - p0[1], hc[j, 2] - p0[2]
-        b1 = frames[t, F_G1] * wx + frames[t, F_G1 + 1] * wy + frames[t, F_G1 + 2] * wz
-        b2 = frames[t, F_G2] * wx + frames[t, F_G2 + 1] * wy + frames[t, F_G2 + 2] * wz
-        out1 = out1 and b1 < -shift * g1 - _B_TOL
-        out2 = out2 and b2 < -shift * g2 - _B_TOL
-        out0 = out0 and (1.0 - b1 - b2) < -shift * g0 - _B_TOL
-    return not (out0 or out1 or out2)
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _gather(positions, triangles, h, out):
-    for j in range(3):
-        v = triangles[h, j]
-        out[j, 0] = positions[v, 0]
-        out[j, 1] = positions[v, 1]
-        out[j, 2] = positions[v, 2]
+    for kk in range(n_c):
+        t = cands[kk]
+        b0x, b0y, b0z = boxes[t, 0, 0], boxes[t, 0, 1], boxes[t, 0, 2]
+        b1x, b1y, b1z = boxes[t, 1, 0], boxes[t, 1, 1], boxes[t, 1, 2]
+        l0x, l0y, l0z = np.float64(cell_lo[t, 0]), np.float64(cell_lo[t, 1]), np.float64(cell_lo[t, 2])
+        l1x, l1y, l1z = np.float64(cell_hi[t, 0]), np.float64(cell_hi[t, 1]), np.float64(cell_hi[t, 2])
+        px, py, pz = low_corners[t, 0, 0], low_corners[t, 0, 1], low_corners[t, 0, 2]
+        nx, ny, nz = frames[t, F_N], frames[t, F_N + 1], frames[t, F_N + 2]
+        g1x, g1y, g1z = frames[t, F_G1], frames[t, F_G1 + 1], frames[t, F_G1 + 2]
+        g2x, g2y, g2z = frames[t, F_G2], frames[t, F_G2 + 1], frames[t, F_G2 + 2]
+        tan_t = frames[t, F_TAN]
+        gn0, gn1, gn2 = frames[t, F_GN0], frames[t, F_GN1], frames[t, F_GN2]
+        for i in range(i_a, i_b):
+            sl = 1e-6 * (box[3, i] - box[0, i] + box[4, i] - box[1, i] + box[5, i] - box[2, i])
+            ok = ((box[3, i] + sl >= b0x) & (box[0, i] - sl <= b1x) & (box[4, i] + sl >= b0y)
+                  & (box[1, i] - sl <= b1y) & (box[5, i] + sl >= b0z) & (box[2, i] - sl <= b1z))
+            ok = (ok & (box[6, i] >= 0.0) & (box[6, i] <= l1x) & (box[9, i] >= l0x) & (box[7, i] <= l1y)
+                  & (box[10, i] >= l0y) & (box[8, i] <= l1z) & (box[11, i] >= l0z))
+            w0x, w0y, w0z = q[0, i] - px, q[1, i] - py, q[2, i] - pz
+            w1x, w1y, w1z = q[3, i] - px, q[4, i] - py, q[5, i] - pz
+            w2x, w2y, w2z = q[6, i] - px, q[7, i] - py, q[8, i] - pz
+            e0 = w0x * nx + w0y * ny + w0z * nz
+            e1 = w1x * nx + w1y * ny + w1z * nz
+            e2 = w2x * nx + w2y * ny + w2z * nz
+            h_lo = min(e0, e1, e2)
+            h_hi = max(e0, e1, e2)
+            ok = ok & (h_lo <= reach + tol) & (h_hi >= -reach - tol)
+            shift = min(reach, max(abs(h_lo), abs(h_hi))) * tan_t * 1.0001 + tol
+            s0, s1, s2 = -shift * gn0 - _B_TOL, -shift * gn1 - _B_TOL, -shift * gn2 - _B_TOL
+            c10 = g1x * w0x + g1y * w0y + g1z * w0z
+            c11 = g1x * w1x + g1y * w1y + g1z * w1z
+            c12 = g1x * w2x + g1y * w2y + g1z * w2z
+            c20 = g2x * w0x + g2y * w0y + g2z * w0z
+            c21 = g2x * w1x + g2y * w1y + g2z * w1z
+            c22 = g2x * w2x + g2y * w2y + g2z * w2z
+            out1 = (c10 < s1) & (c11 < s1) & (c12 < s1)
+            out2 = (c20 < s2) & (c21 < s2) & (c22 < s2)
+            out0 = ((1.0 - c10 - c20) < s0) & ((1.0 - c11 - c21) < s0) & ((1.0 - c12 - c22) < s0)
+            meet[i] = ok & (not (out0 | out1 | out2))
+        for i in range(i_a, i_b):
+            if meet[i]:
+                if got[i] < cap:
+                    out[out_at[i0 + i] + got[i]] = t
+                got[i] += 1
 
 
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
-def _pair_pass(positions, triangles, low_corners, frames, suitable, boxes, cell_lo, lo, cell, dims, cell_starts,
+def _pair_pass(positions, triangles, low_corners, frames, boxes, cell_lo, cell_hi, lo, cell, dims, cell_starts,
                cell_low, reach, which, out_at, cap, out, total, count):
     """For high triangles which[i]: the low triangles whose prisms they may meet, the first `cap` of them
     into out[out_at[i]:], and (with count) how many there are into total[which[i]]."""
     n = which.shape[0]
-    chunks = max(1, min(n // 1024, 64))
+    n_cl = (n + _CLUSTER - 1) // _CLUSTER
+    chunks = max(1, min(n_cl // 64, 64))
     for c in prange(chunks):
         a_lo = np.empty(3, np.int64)
         a_hi = np.empty(3, np.int64)
-        h_lo = np.empty(3)
-        h_hi = np.empty(3)
-        hc = np.empty((3, 3))
-        for i in range(n * c // chunks, n * (c + 1) // chunks):
-            h = which[i]
-            _gather(positions, triangles, h, hc)
-            finite = True
-            for k in range(3):
-                h_lo[k] = min(hc[0, k], hc[1, k], hc[2, k])
-                h_hi[k] = max(hc[0, k], hc[1, k], hc[2, k])
-                finite = finite and abs(h_lo[k]) < math.inf and abs(h_hi[k]) < math.inf
-            if not finite or not _cell_range(h_lo, h_hi, lo, cell, dims, a_lo, a_hi):
-                continue
-            # H's box against each prism's first (half the candidates fail it): grown by a hair for hits up to
-            # _BARY_EPS outside H
-            slack = 1e-6 * (h_hi[0] - h_lo[0] + h_hi[1] - h_lo[1] + h_hi[2] - h_lo[2])
-            got = 0
-            for x in range(a_lo[0], a_hi[0] + 1):
-                for y in range(a_lo[1], a_hi[1] + 1):
-                    for z in range(a_lo[2], a_hi[2] + 1):
-                        cidx = (x * dims[1] + y) * dims[2] + z
-                        for k in range(cell_starts[cidx], cell_starts[cidx + 1]):
-                            t = cell_low[k]
-                            # each (H, L) once: in the first cell both boxes share
-                            if (x != max(a_lo[0], cell_lo[t, 0]) or y != max(a_lo[1], cell_lo[t, 1])
-                                    or z != max(a_lo[2], cell_lo[t, 2])):
-                                continue
-                            if not ((h_hi[0] + slack >= boxes[t, 0, 0]) & (h_lo[0] - slack <= boxes[t, 1, 0])
-                                    & (h_hi[1] + slack >= boxes[t, 0, 1]) & (h_lo[1] - slack <= boxes[t, 1, 1])
-                                    & (h_hi[2] + slack >= boxes[t, 0, 2]) & (h_lo[2] - slack <= boxes[t, 1, 2])):
-                                continue
-                            if not _may_meet(hc, low_corners, frames, t, reach):
-                                continue
-                            if got < cap:
-                                out[out_at[i] + got] = t
-                            got += 1
+        k_lo = np.empty(3)
+        k_hi = np.empty(3)
+        q = np.empty((9, _CLUSTER))
+        box = np.empty((12, _CLUSTER))
+        meet = np.empty(_CLUSTER, np.bool_)
+        got = np.zeros(_CLUSTER, np.int64)
+        cands = np.empty(low_corners.shape[0], np.int32)
+        for cl in range(n_cl * c // chunks, n_cl * (c + 1) // chunks):
+            i0 = cl * _CLUSTER
+            m = min(n, i0 + _CLUSTER) - i0
+            got[:] = 0
+            n_c = -1
+            if _corners(positions, triangles, which, i0, m, lo, cell, dims, q, box, k_lo, k_hi):
+                n_c = _lows_near(k_lo, k_hi, lo, cell, dims, a_lo, a_hi, cell_starts, cell_low, cell_lo, boxes,
+                                 _CLUSTER_CELLS, cands)
+            if n_c >= 0:
+                _pair_lows(q, box, 0, m, cands, n_c, low_corners, frames, boxes, cell_lo, cell_hi, reach, meet, got,
+                           out, out_at, i0, cap)
+            else:  # triangles apart, or one not finite: one by one
+                for i in range(m):
+                    if box[6, i] >= 0.0:
+                        for k in range(3):
+                            k_lo[k] = box[k, i]
+                            k_hi[k] = box[3 + k, i]
+                        n_1 = _lows_near(k_lo, k_hi, lo, cell, dims, a_lo, a_hi, cell_starts, cell_low, cell_lo,
+                                         boxes, 1 << 62, cands)
+                        _pair_lows(q, box, i, i + 1, cands, n_1, low_corners, frames, boxes, cell_lo, cell_hi, reach,
+                                   meet, got, out, out_at, i0, cap)
             if count:
-                total[h] = got
+                for i in range(m):
+                    total[which[i0 + i]] = got[i]
 
 
 @njit(cache=True, nogil=True, parallel=True)

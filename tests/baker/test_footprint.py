@@ -201,6 +201,64 @@ def test_bad_input_is_refused(sphere_pair):
                        16, 16, 1, (0, 16), 0.1, 0.1)
 
 
+def pairs_by_brute_force(lc, ln, positions, triangles, frames, suitable, reach):
+    """Every (L, H) tested one by one by the rule pair_triangles documents: H's box (grown by 1e-6 of its size)
+    meets L's prism box (its corners ± reach / c_min · |N_i|, grown by 1e-5), H's corner heights over L's plane
+    reach into ±reach, and no edge line of L, moved out by reach · tan θ, has all of H's feet beyond it; H finite."""
+    F = footprint
+    hc = positions[triangles]
+    h_lo, h_hi = hc.min(axis=1), hc.max(axis=1)
+    slack = 1e-6 * (h_hi - h_lo).sum(axis=1, keepdims=True)
+    tol = 1e-9 * reach + 1e-300
+    found = []
+    for t in np.flatnonzero(suitable):
+        f = frames[t]
+        span = reach / f[F.F_CMIN] * 1.0001 + 1e-12
+        reach_n = span * np.abs(ln[t].astype(np.float64))
+        b_lo, b_hi = (lc[t] - reach_n).min(axis=0), (lc[t] + reach_n).max(axis=0)
+        grow = 1e-5 * (b_hi - b_lo) + 1e-300
+        near = ((h_hi + slack >= b_lo - grow) & (h_lo - slack <= b_hi + grow)).all(axis=1)
+        w = hc - lc[t, 0]
+        heights = (w * f[F.F_N:F.F_N + 3]).sum(axis=2)
+        low_h, high_h = heights.min(axis=1), heights.max(axis=1)
+        in_slab = (low_h <= reach + tol) & (high_h >= -reach - tol)
+        shift = np.minimum(reach, np.maximum(np.abs(low_h), np.abs(high_h))) * f[F.F_TAN] * 1.0001 + tol
+        b1 = (w * f[F.F_G1:F.F_G1 + 3]).sum(axis=2)
+        b2 = (w * f[F.F_G2:F.F_G2 + 3]).sum(axis=2)
+        beyond = [((b < (-shift * f[g] - F._B_TOL)[:, None]).all(axis=1))
+                  for b, g in ((1.0 - b1 - b2, F.F_GN0), (b1, F.F_GN1), (b2, F.F_GN2))]
+        meet = near & in_slab & ~(beyond[0] | beyond[1] | beyond[2]) & np.isfinite(hc).all(axis=(1, 2))
+        found += [(t, h) for h in np.flatnonzero(meet)]
+    return found
+
+
+@pytest.mark.parametrize("order", ["as made", "shuffled", "not finite"])
+def test_pairs_are_the_rule_tested_pair_by_pair(sphere_pair, order):
+    """pair_triangles' clusters of consecutive high triangles (each tested against the low triangles near the
+    cluster in one vector loop), the one-by-one path for clusters whose triangles lie apart or are not finite, and the second pass
+    for a high triangle that meets more than _CAP prisms, against the brute-force rule. A triangle at infinity or
+    NaN pairs with nothing."""
+    low, high = sphere_pair
+    triangles = high.triangles
+    positions = high.positions.copy()
+    if order == "shuffled":  # no cluster is compact: every one is paired one by one
+        triangles = triangles[np.random.default_rng(2).permutation(len(triangles))]
+    if order == "not finite":  # a triangle with a corner at infinity, one at NaN: their cluster is paired one by one
+        positions = np.vstack([positions, [[np.inf, 0.0, 0.0], [np.nan, 0.0, 0.0]]])
+        triangles = np.vstack([triangles, [[0, 1, len(positions) - 2], [2, 3, len(positions) - 1]]])
+    lc, ln = low_arrays(low)
+    reach = 0.3  # long enough that some high triangles meet more than _CAP prisms
+    pairs = pair_triangles(lc, ln, positions, triangles, reach, 0.1)
+    got = [(t, h) for t in range(len(lc)) for h in pairs.tri[pairs.starts[t]:pairs.starts[t + 1]]]
+    for t in range(len(lc)):  # each low triangle's list ascends
+        assert (np.diff(pairs.tri[pairs.starts[t]:pairs.starts[t + 1]]) > 0).all()
+    with np.errstate(invalid="ignore"):  # the triangles at infinity
+        expected = pairs_by_brute_force(lc, ln, positions, triangles, pairs.frames, pairs.suitable, reach)
+    assert sorted(got) == sorted(expected)
+    per_high = np.bincount(pairs.tri, minlength=len(triangles))
+    assert per_high.max() > footprint._CAP and per_high.min() >= 1 if order != "not finite" else per_high[-2:].sum() == 0
+
+
 def test_high_triangles_that_span_many_low_ones():
     """Two large high triangles over a grid of small low ones: each meets hundreds of prisms (the pairing
     table holds eight per high triangle and finds the rest again)."""
