@@ -11,10 +11,10 @@ a region of L's sample grid found two ways, each proven to hold every such sampl
   reach its legs and ears from low triangles 0.1 across whose normals turn 20° and more.
 
 The samples in both regions' boxes, row by row within the smaller region (`_span`; a box of at most _SMALL_BOX
-cells whole, and a narrow one as one gathered vector), get the walk's own exact test: about 5 tests per sample on the sphere at 2048² (3.3 within the
-spans, which cost more than the tests they spared), 1.9 on Spot at 2048² with 16 samples (36.7 with the
-projection's box alone). A sample whose ray has hit the surface above a high triangle that lies wholly below
-L's plane skips that triangle. No voxel grid is built at all.
+cells whole, a narrow one as one gathered vector), get the walk's own exact test: about 5 tests per sample on
+the sphere at 2048² (3.3 within the spans, which cost more than the tests they spared), 1.9 on Spot at 2048²
+with 16 samples (36.7 with the projection's box alone). A sample whose ray has hit the surface above a high
+triangle that lies wholly below L's plane skips that triangle. No voxel grid is built at all.
 
 Same rays, same test, same rule: each sample's ray is set up by the walk's operations, tested with the walk's
 arithmetic over the union of its voxel spans, [−tol, front + back + tol], and the smallest t wins, the lowest

@@ -235,9 +235,9 @@ def pairs_by_brute_force(lc, ln, positions, triangles, frames, suitable, reach):
 @pytest.mark.parametrize("order", ["as made", "shuffled", "not finite"])
 def test_pairs_are_the_rule_tested_pair_by_pair(sphere_pair, order):
     """pair_triangles' clusters of consecutive high triangles (each tested against the low triangles near the
-    cluster in one vector loop), the one-by-one path for clusters whose triangles lie apart or are not finite, and the second pass
-    for a high triangle that meets more than _CAP prisms, against the brute-force rule. A triangle at infinity or
-    NaN pairs with nothing."""
+    cluster in one vector loop), the one-by-one path for clusters whose triangles lie apart or are not finite,
+    and the second pass for a high triangle that meets more than _CAP prisms, against the brute-force rule. A
+    triangle at infinity or NaN pairs with nothing."""
     low, high = sphere_pair
     triangles = high.triangles
     positions = high.positions.copy()
@@ -256,7 +256,10 @@ def test_pairs_are_the_rule_tested_pair_by_pair(sphere_pair, order):
         expected = pairs_by_brute_force(lc, ln, positions, triangles, pairs.frames, pairs.suitable, reach)
     assert sorted(got) == sorted(expected)
     per_high = np.bincount(pairs.tri, minlength=len(triangles))
-    assert per_high.max() > footprint._CAP and per_high.min() >= 1 if order != "not finite" else per_high[-2:].sum() == 0
+    if order == "not finite":
+        assert per_high[-2:].sum() == 0
+    else:
+        assert per_high.max() > footprint._CAP and per_high.min() >= 1
 
 
 def test_high_triangles_that_span_many_low_ones():
