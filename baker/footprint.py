@@ -1061,8 +1061,8 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
         if small and c_hi - c_lo < _NARROW:
             # A narrow box's rows are too short for the vector loop below: its rays are gathered, tested as one
             # vector (padded with the spare column to a multiple of 4) and the hits written back. The sphere's
-            # boxes are 3 or 4 cells wide: its cast 15 to 18% less CPU time (Spot's at 16 samples within ±4%), the
-            # same hits. (Gathered straight into the test, LLVM would not vectorise it.)
+            # boxes are 3 or 4 cells wide: its cast 15 to 18% less CPU time (Spot's at 16 samples −9% and +2% in two
+            # runs: noise), the same hits. (Gathered straight into the test, LLVM would not vectorise it.)
             n_q = 0
             for j in range(r_lo, r_hi + 1):
                 first_col = row_ia[j - ja]
