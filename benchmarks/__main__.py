@@ -3,7 +3,8 @@
 Runs whole `meshbake bake` commands (process start, imports, mesh loading and encoding included) on fixed pairs,
 reports the median wall time of several runs, the peak RSS and rays per second, and the stage profile of the
 last run. With --vs-blender PYTHON (a virtual environment's python that has bpy 5.0.1), Blender bakes the same
-pair in the same run, as many times as ours, and the ratio of the medians is printed. Results go to
+pair in the same run, as many times as ours, each of its runs right after one of ours, and the ratio of the
+medians is printed. Results go to
 bench-results/<timestamp>.json and are compared with the previous file there.
 
 Each case is timed twice: cold (a fresh process) and warm (the same command served by `meshbake daemon`).
@@ -86,23 +87,32 @@ def meshbake(low, high, outdir, size, extra) -> list[str]:
 
 
 def bench_case(name, low, high, size, extra, distance, runs, blender, daemon_env):
+    """One case: `runs` rounds, each one cold run of ours, one warm run (with daemon_env) and one of Blender's, in
+    that order. Interleaved, so that a neighbour's load on this shared machine falls on both sides of a ratio: run
+    one after the other, all of ours then all of Blender's, one ratio once took a loaded minute on one side only
+    (Spot 2048² warm: 0.615 s of ours against a quick Blender, 4.51×, and 6.67× in the next run)."""
     with tempfile.TemporaryDirectory() as tmp:
         # One run to fill numba's cache, not counted.
         run_measured(meshbake(low, high, tmp, size, extra))
-        walls, rss, report = [], 0, None
+        warm_cmd = [sys.executable, "-c", "import sys; from api.cli import main; sys.exit(main())", "bake",
+                    *meshbake(low, high, tmp, size, extra)[3:]]
+        blender_cmd = _blender_command(blender, low, high, tmp, size, extra, distance) if blender else None
+        walls, warm, times, rss, report = [], [], [], 0, None
         for _ in range(runs):
             wall, out = run_measured(_isolated(meshbake(low, high, tmp, size, extra)))
             walls.append(wall)
             rss = max(rss, _peak_from(out))
             report = json.loads(out[out.index("{"):out.rindex("}") + 1])
-        warm = []
-        if daemon_env is not None:  # the same command, served by a warm `meshbake daemon`
-            cmd = [sys.executable, "-c", "import sys; from api.cli import main; sys.exit(main())", "bake",
-                   *meshbake(low, high, tmp, size, extra)[3:]]
-            for _ in range(runs):
+            if daemon_env is not None:  # the same command, served by a warm `meshbake daemon`
                 t0 = time.perf_counter()
-                subprocess.run(cmd, check=True, capture_output=True, env=daemon_env)
+                subprocess.run(warm_cmd, check=True, capture_output=True, env=daemon_env)
                 warm.append(time.perf_counter() - t0)
+            if blender_cmd:
+                # As many runs as ours, and their median: on a shared machine one Blender run moved by up to 70%
+                # (Spot 2048²: 3.13 s and 5.44 s on the same day), which a single run would put into every ratio.
+                _, out = run_measured(blender_cmd)
+                line = [ln for ln in out.splitlines() if ln.startswith("{")][-1]
+                times.append(json.loads(line)["bake_s"])
         row = {"case": name, "size": size, "options": extra, "runs": runs,
                "median_s": round(statistics.median(walls), 4), "min_s": round(min(walls), 4),
                "runs_s": [round(w, 4) for w in walls],
@@ -111,28 +121,26 @@ def bench_case(name, low, high, size, extra, distance, runs, blender, daemon_env
                "peak_rss_mib": rss, "rays": report["rays"]["cast"],
                "rays_per_s": round(report["rays"]["cast"] / max(_cast_s(report), 1e-9)),
                "stages": {s["stage"]: s["self_s"] for s in report["stages"]}}
-        if blender:
-            space = "OBJECT" if "object" in extra else "TANGENT"
-            cmd = [blender, str(SHARED / "tools" / "blender_bake.py"), low, high, os.path.join(tmp, "b.exr"),
-                   "--size", str(size), "--space", space, "--extrusion", str(distance),
-                   "--max-ray", str(2 * distance), "--margin", "16"]
-            if "--samples" in extra:
-                cmd += ["--samples", extra[extra.index("--samples") + 1]]
-            if "--maps" in extra and extra[extra.index("--maps") + 1] == "ao":  # compare AO with Blender's AO
-                cmd += ["--type", "AO", "--samples", extra[extra.index("--ao-rays") + 1]]
-            # As many runs as ours, and their median: on a shared machine one Blender run moved by up to 70%
-            # (Spot 2048²: 3.13 s and 5.44 s on the same day), which a single run would put into every ratio.
-            times = []
-            for _ in range(runs):
-                _, out = run_measured(cmd)
-                line = [ln for ln in out.splitlines() if ln.startswith("{")][-1]
-                times.append(json.loads(line)["bake_s"])
+        if times:
             row["blender_runs_s"] = times
             row["blender_bake_s"] = round(statistics.median(times), 4)
             row["speedup_vs_blender"] = round(row["blender_bake_s"] / row["median_s"], 2)
             if warm:
                 row["warm_speedup_vs_blender"] = round(row["blender_bake_s"] / row["warm_median_s"], 2)
         return row
+
+
+def _blender_command(blender, low, high, tmp, size, extra, distance) -> list[str]:
+    """Blender's bake of the same pair, as shared/tools/blender_bake.py takes it."""
+    space = "OBJECT" if "object" in extra else "TANGENT"
+    cmd = [blender, str(SHARED / "tools" / "blender_bake.py"), low, high, os.path.join(tmp, "b.exr"),
+           "--size", str(size), "--space", space, "--extrusion", str(distance),
+           "--max-ray", str(2 * distance), "--margin", "16"]
+    if "--samples" in extra:
+        cmd += ["--samples", extra[extra.index("--samples") + 1]]
+    if "--maps" in extra and extra[extra.index("--maps") + 1] == "ao":  # compare AO with Blender's AO
+        cmd += ["--type", "AO", "--samples", extra[extra.index("--ao-rays") + 1]]
+    return cmd
 
 
 def _isolated(cmd):
