@@ -18,7 +18,7 @@ pool (zlib releases the GIL), each chunk ending in a sync flush so that the piec
 stream. The Adler-32 is computed by the kernel per band of rows while the band is in cache (a
 vectorised sum, cheaper than zlib.adler32) and the band checksums are combined. Each piece is its own IDAT chunk,
 so nothing large is ever concatenated. The filter (Paeth) and zlib settings (level 1, Z_RLE) were
-chosen by measurement on baked-looking normal maps: see ``_FILTER`` and ``_ZSTRATEGY``.
+chosen by measurement on baked-looking normal maps: see ``_FILTER_ISAL``, ``_FILTER_ZLIB`` and ``_ZSTRATEGY``.
 
 OpenEXR, Pillow and pypng are never imported here at module level; only ``exr`` imports OpenEXR.
 """
@@ -42,10 +42,14 @@ COLORSPACES = ("linear", "srgb")
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _COLOR_TYPE = {1: 0, 3: 2, 4: 6}  # channels -> PNG colour type (grey, RGB, RGBA)
 
-# PNG filter for every row. Measured on 2048² UV-layout normal maps (charts on a flat background),
-# deflated with Z_RLE: 16-bit smooth: none 18.1 MB, up 8.2, sub 8.6, Paeth 7.6; 16-bit with noise:
-# up 9.41, Paeth 9.42; 8-bit: up 0.83, Paeth 0.80. Paeth is never worse than ~1% and up to 7% better.
-_FILTER = 4
+# PNG filter for every row, by deflater (see _deflater). Measured on 2048² UV-layout normal maps (charts on a
+# flat background), deflated by zlib with Z_RLE: 16-bit smooth: none 18.1 MB, up 8.2, sub 8.6, Paeth 7.6; 16-bit
+# with noise: up 9.41, Paeth 9.42; 8-bit: up 0.83, Paeth 0.80. Paeth is never worse than ~1% and up to 7% better.
+_FILTER_ZLIB = 4
+# ISA-L turns that round: up beat Paeth on every map of Spot and the sphere at 2048², in both time (filter and
+# deflate: 10 to 40% less CPU time, e.g. the tangent normal map 66 against 86 ms at 16 bits) and size at 16 bits
+# (2 to 13% smaller: 7.87 against 8.29 MB; the sphere's object-space map 9.98 against 11.50), within 1% at 8 bits.
+_FILTER_ISAL = 2
 # zlib: Z_RLE beat the default strategy at levels 1-3 on those maps in both size and speed
 # (16-bit smooth, Paeth: L1 7.81 MB 217 ms, L2 7.71 MB 241 ms, RLE 7.64 MB 140 ms).
 _ZLEVEL = 1
@@ -338,7 +342,7 @@ def adler32_combine(adler1: int, adler2: int, len2: int) -> int:
 
 @functools.lru_cache(maxsize=1)
 def _deflater():
-    """(module, level, strategy): ISA-L's deflate where installed, else zlib.
+    """(module, level, strategy, PNG filter): ISA-L's deflate where installed, else zlib.
 
     On Spot's 16-bit normal maps ISA-L level 1 writes files of the same size several times faster than zlib
     level 1 (measured); deflate was 70-80% of the encoder's time. Any inflater reads either stream.
@@ -346,9 +350,14 @@ def _deflater():
     try:
         from isal import isal_zlib
 
-        return isal_zlib, 1, isal_zlib.Z_DEFAULT_STRATEGY
+        return isal_zlib, 1, isal_zlib.Z_DEFAULT_STRATEGY, _FILTER_ISAL
     except ImportError:
-        return zlib, _ZLEVEL, _ZSTRATEGY
+        return zlib, _ZLEVEL, _ZSTRATEGY, _FILTER_ZLIB
+
+
+def _filter() -> int:
+    """The PNG filter of every row: the one that suits the deflater."""
+    return _deflater()[3]
 
 
 def _deflate_piece(data: memoryview, start: int, stop: int, last: bool, prime: bytes = b"", first: bool = True):
@@ -358,7 +367,7 @@ def _deflate_piece(data: memoryview, start: int, stop: int, last: bool, prime: b
     Returns (head, piece, running CRC of the chunk so far). The first piece of the first band's head is the zlib
     header; the last one's Adler-32 trailer is added by the caller.
     """
-    mod, level, strategy = _deflater()
+    mod, level, strategy, _ = _deflater()
     if start > 0:
         co = mod.compressobj(level, mod.DEFLATED, -15, 9, strategy, zdict=data[max(0, start - _WINDOW):start])
     elif prime:
@@ -446,7 +455,7 @@ def _png_parts_from_float(img: np.ndarray, bitdepth: int, colorspace: str) -> li
     h, w, c = img.shape
     maxval, thresholds, start, grid = _quantiser(bitdepth, colorspace)
     row_bytes = w * c * (bitdepth // 8)
-    kernel_out = _png_rows_float(img.reshape(h, w * c), c, maxval, thresholds, start, grid, _FILTER,
+    kernel_out = _png_rows_float(img.reshape(h, w * c), c, maxval, thresholds, start, grid, _filter(),
                                  np.zeros(row_bytes, np.uint8), np.empty(row_bytes, np.uint8))
     return _png_parts(kernel_out, w, h, bitdepth, c, colorspace == "srgb")
 
@@ -487,7 +496,7 @@ class PngStream:
         maxval, thresholds, start, grid = self._quant
         last = np.empty_like(self._above)
         scanlines, adlers = _png_rows_float(img.reshape(n, -1), self.channels, maxval, thresholds, start, grid,
-                                            _FILTER, self._above, last)
+                                            _filter(), self._above, last)
         self._above = last
         flat = memoryview(scanlines.reshape(-1))
         band_adler = _combine_band_adlers(adlers, n, scanlines.shape[1])
@@ -583,7 +592,7 @@ def write_mask(path, mask) -> Path:
     samples = np.ascontiguousarray(m).view(np.uint8) * np.uint8(255)
     h, w = m.shape
     path = Path(path)
-    _write_parts(path, _png_parts(_png_rows_u8(samples, 1, _FILTER), w, h, 8, 1, False))
+    _write_parts(path, _png_parts(_png_rows_u8(samples, 1, _filter()), w, h, 8, 1, False))
     return path
 
 

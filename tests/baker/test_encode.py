@@ -222,13 +222,13 @@ def test_kernel_band_checksums_combine_to_zlibs_adler32(shape):
     for maxval in (255, 65535):
         row_bytes = w * c * (2 if maxval > 255 else 1)
         scanlines, adlers = encode._png_rows_float(
-            img.reshape(h, w * c), c, maxval, encode._NO_TABLE_F, encode._NO_TABLE_I, 0.0, encode._FILTER,
+            img.reshape(h, w * c), c, maxval, encode._NO_TABLE_F, encode._NO_TABLE_I, 0.0, encode._filter(),
             np.zeros(row_bytes, np.uint8), np.empty(row_bytes, np.uint8)
         )
         combined = encode._combine_band_adlers(adlers, h, scanlines.shape[1])
         assert combined == zlib.adler32(scanlines.tobytes())
     mask = (rng.random((h, w)) < 0.5).view(np.uint8) * np.uint8(255)
-    scanlines, adlers = encode._png_rows_u8(mask, 1, encode._FILTER)
+    scanlines, adlers = encode._png_rows_u8(mask, 1, encode._filter())
     assert encode._combine_band_adlers(adlers, h, scanlines.shape[1]) == zlib.adler32(scanlines.tobytes())
 
 
@@ -369,6 +369,31 @@ def test_importing_encode_does_not_import_image_libraries():
     root = Path(__file__).resolve().parents[2]
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=root)
     assert out.stdout.strip() == "[]"
+
+
+@pytest.mark.parametrize("deflater", ["isal", "zlib"])
+def test_each_deflater_writes_its_own_filter_and_a_valid_png(deflater, monkeypatch):
+    """Where ISA-L is missing, zlib deflates with the filter measured for it; both streams decode right, whole
+    (in parallel pieces) and streamed band by band."""
+    if deflater == "zlib":
+        monkeypatch.setattr(encode, "_deflater", lambda: (zlib, encode._ZLEVEL, encode._ZSTRATEGY,
+                                                          encode._FILTER_ZLIB))
+        want = encode._FILTER_ZLIB
+    else:
+        pytest.importorskip("isal", reason="ISA-L (the isal package) is not installed")
+        want = encode._FILTER_ISAL
+    rng = np.random.default_rng(5)
+    img = random_image(rng, 400, 700, 3)  # 1.7 MB of 16-bit scanlines: deflated in pieces
+    out = io.BytesIO()
+    stream = encode.PngStream(out, 700, 400, 3, 16)
+    stream.write(img[:150])
+    stream.write(img[150:])
+    for data in (encode_png(img, 16), out.getvalue()):
+        raw = zlib.decompress(b"".join(p for k, p in png_chunks(data) if k == b"IDAT"))
+        rows = np.frombuffer(raw, np.uint8).reshape(400, 1 + 700 * 3 * 2)
+        assert set(rows[:, 0].tolist()) == {want}
+        arr, _ = decode_pypng(data)
+        np.testing.assert_array_equal(arr, expected_codes(img, 16))
 
 
 @pytest.mark.parametrize("filt", [0, 1, 2, 4])
