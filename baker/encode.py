@@ -387,6 +387,24 @@ def _workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+_pool_lock = threading.Lock()
+_pool = None  # (pid, ThreadPoolExecutor)
+
+
+def _deflate_pool(workers: int):
+    """The process's deflate threads, kept from image to image. A pool per image started its threads while numba's
+    workers still spun after the row kernel, about 2 ms each here, which undid the parallel deflate of a bake
+    written band by band (Spot 2048² at 16 samples, 11 bands: the normal map's stream 62 -> 49 ms, its deflate
+    47 -> 29 ms, as fast as the whole image's). A forked child starts its own."""
+    global _pool
+    with _pool_lock:
+        if _pool is None or _pool[0] != os.getpid():
+            from concurrent.futures import ThreadPoolExecutor
+
+            _pool = (os.getpid(), ThreadPoolExecutor(max_workers=workers, thread_name_prefix="meshbake-deflate"))
+        return _pool[1]
+
+
 def _combine_band_adlers(adlers: np.ndarray, height: int, row_bytes: int) -> int:
     """The Adler-32 of all scanlines from the kernel's per-band checksums (bands of _ROW_BAND rows)."""
     adler = int(adlers[0])
@@ -411,12 +429,10 @@ def _idat_chunks(data: memoryview, adler: int | None, prime: bytes = b"", first:
     else:
         count = max(1, min(4 * workers, n // _MIN_CHUNK))
         bounds = [(n * i // count, n * (i + 1) // count) for i in range(count)]
-        from concurrent.futures import ThreadPoolExecutor
-
-        with ThreadPoolExecutor(max_workers=min(workers, count)) as pool:
-            futures = [pool.submit(_deflate_piece, data, a, b, last_band and i == count - 1, prime, first)
-                       for i, (a, b) in enumerate(bounds)]
-            pieces = [f.result() for f in futures]
+        pool = _deflate_pool(workers)
+        futures = [pool.submit(_deflate_piece, data, a, b, last_band and i == count - 1, prime, first)
+                   for i, (a, b) in enumerate(bounds)]
+        pieces = [f.result() for f in futures]
     out = []
     last = len(pieces) - 1
     for i, (head, piece, crc) in enumerate(pieces):

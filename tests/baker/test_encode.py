@@ -1,6 +1,8 @@
 """baker.encode: decoded with other libraries (pypng, Pillow, OpenEXR) and checked against closed forms."""
 import io
+import os
 import math
+import signal
 import struct
 import subprocess
 import sys
@@ -394,6 +396,25 @@ def test_each_deflater_writes_its_own_filter_and_a_valid_png(deflater, monkeypat
         assert set(rows[:, 0].tolist()) == {want}
         arr, _ = decode_pypng(data)
         np.testing.assert_array_equal(arr, expected_codes(img, 16))
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
+def test_a_forked_child_deflates_in_its_own_threads():
+    """The deflate threads are kept from image to image; a child forked after they started has none of them and
+    must not wait on its parent's pool. (Only the pool: numba's OpenMP kernels refuse to run in a forked child.)"""
+    encode._deflate_pool(2).submit(int).result()  # the parent's threads are running
+    pid = os.fork()
+    if pid == 0:  # the child: exit 0 if its pool deflates, killed by the alarm if it waits forever
+        signal.alarm(30)
+        try:
+            pool = encode._deflate_pool(2)
+            data = bytes(range(256)) * 4096
+            head, piece, _ = pool.submit(encode._deflate_piece, memoryview(data), 0, len(data), True).result()
+            os._exit(0 if zlib.decompress(piece, -15) == data else 1)
+        except BaseException:
+            os._exit(2)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
 
 
 @pytest.mark.parametrize("filt", [0, 1, 2, 4])
