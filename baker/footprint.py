@@ -931,6 +931,19 @@ def _nearer(best, ox, oy, oz, dx, dy, dz, rnx, rny, rnz, v0x, v0y, v0z, e1x, e1y
     return ok, (t_new if t_new > 0.0 else 0.0), b1 * inv, b2 * inv
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _largest(a):
+    """max(a) of float32 values >= 0, in 8 running maxima: one would wait on its own last step."""
+    m = np.zeros(8, np.float32)
+    n8 = a.shape[0] - a.shape[0] % 8
+    for i in range(0, n8, 8):
+        for k in range(8):
+            m[k] = max(m[k], a[i + k])
+    for i in range(n8, a.shape[0]):
+        m[0] = max(m[0], a[i])
+    return m.max()
+
+
 @njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri, records, low_pos, nrm, corners, bary,
                 texel, front, tmax, tol, skip_back, hit_tri, hit_bary, hit_dist, hit_kind, counts, largest, hist_back,
@@ -958,14 +971,11 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
     ua, va = corners[1, 0] - u0, corners[1, 1] - v0
     ub, vb = corners[2, 0] - u0, corners[2, 1] - v0
     # the rays as the walk sets them up (raycast._cast_samples); best t in row 6, -1 where there is no ray; the
-    # best triangle (-1: none yet) and its barycentrics in rows 7 to 9. Gathered first, then set up from local
-    # arrays and the corners held in scalars: that loop vectorises.
-    src_b = np.empty((3, held))
-    for r in range(held):
-        f = f_row + r
-        src_b[0, r] = bary[f, 0]
-        src_b[1, r] = bary[f, 1]
-        src_b[2, r] = 1.0 if texel[f] >= 0 else 0.0
+    # best triangle (-1: none yet) and its barycentrics in rows 7 to 9. Set up from the barycentrics read flat and
+    # the corners held in scalars: that loop vectorises.
+    flat_b = bary.reshape(-1)  # indexed [f, 0], the runtime row length kept the loops from vectorising
+    fb = np.uint64(2 * f_row)
+    tx_b = texel[f_row:f_row + held]
     p0x, p0y, p0z = low_pos[0, 0], low_pos[0, 1], low_pos[0, 2]
     p1x, p1y, p1z = low_pos[1, 0], low_pos[1, 1], low_pos[1, 2]
     p2x, p2y, p2z = low_pos[2, 0], low_pos[2, 1], low_pos[2, 2]
@@ -979,9 +989,10 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
     q_ray = np.empty((7, _SMALL_BOX + 4))
     q_ok = np.empty(_SMALL_BOX + 4, np.bool_)
     q_hit = np.empty((3, _SMALL_BOX + 4))
-    for r in range(held):
-        b1 = src_b[0, r]
-        b2 = src_b[1, r]
+    for r0 in range(held):
+        r = np.uint64(r0)
+        b1 = np.float64(flat_b[fb + np.uint64(2) * r])
+        b2 = np.float64(flat_b[fb + np.uint64(2) * r + np.uint64(1)])
         b0 = 1.0 - b1 - b2
         px = b0 * p0x + b1 * p1x + b2 * p2x
         py = b0 * p0y + b1 * p1y + b2 * p2y
@@ -991,7 +1002,7 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
         nz = b0 * n0z + b1 * n1z + b2 * n2z
         length = math.sqrt(nx * nx + ny * ny + nz * nz)
         inside = (b0 >= -_B_TOL) & (b1 >= -_B_TOL) & (b2 >= -_B_TOL)
-        good = (src_b[2, r] > 0.0) & (length > 0.0)
+        good = (tx_b[r] >= 0) & (length > 0.0)
         nx /= length
         ny /= length
         nz /= length
@@ -1026,8 +1037,10 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
             r = np.uint64(r0)
             t0 = ray[6, r]
             hk[r] = NOT_CAST if t0 == -2.0 else 0
-            cu = u0 + src_b[0, r] * ua + src_b[1, r] * ub
-            cv = v0 + src_b[0, r] * va + src_b[1, r] * vb
+            c1 = np.float64(flat_b[fb + np.uint64(2) * r])
+            c2 = np.float64(flat_b[fb + np.uint64(2) * r + np.uint64(1)])
+            cu = u0 + c1 * ua + c2 * ub
+            cv = v0 + c1 * va + c2 * vb
             in_cell = (math.floor(cu) == base + np.float64(r0)) & (math.floor(cv) == fj)
             live = t0 > 0.0
             stray[r] = live & (not in_cell)
@@ -1035,8 +1048,10 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
     for r in range(held):
         if stray[r]:
             strays[n_strays] = r
-            cu = u0 + src_b[0, r] * ua + src_b[1, r] * ub
-            cv = v0 + src_b[0, r] * va + src_b[1, r] * vb
+            c1 = np.float64(bary[f_row + r, 0])
+            c2 = np.float64(bary[f_row + r, 1])
+            cu = u0 + c1 * ua + c2 * ub
+            cv = v0 + c1 * va + c2 * vb
             cell_of[n_strays, 0] = int(math.floor(min(max(cu, -_FAR), _FAR)))
             cell_of[n_strays, 1] = int(math.floor(min(max(cv, -_FAR), _FAR)))
             n_strays += 1
@@ -1130,37 +1145,52 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
     # the tally, as raycast._tally counts it, while the sample is at hand (a pass of its own cost 0.11 s on 39M
     # samples); samples left to the walk are tallied after it. Counted in locals, a histogram bin by runs: each
     # count kept in the array waited on its own last store (the tally was 14% of the cast's time). The outputs,
-    # counts and bins without branches, then the bins' runs.
+    # counts and bins without branches, in four loops of few outputs each, then the bins' runs. (One loop for
+    # all seven outputs, and the barycentrics gathered into a block of their own before the rays: the cast 5 to
+    # 9% more CPU time, Spot at 16 samples and the sphere, the same hits.)
     bins = counts.shape[0] - 4
     n_cast = n_front = n_back = 0
     most = largest[0]
     hd = hit_dist[f_row:f_row + held]
     ht = hit_tri[f_row:f_row + held]
-    hb = hit_bary[f_row:f_row + held]
+    hb = hit_bary.reshape(-1)  # flat: indexed [f, 0], the runtime row length kept the loop from vectorising
+    b0 = np.uint64(2 * f_row)
     tx = texel[f_row:f_row + held]
     bin_of = np.empty(held, np.int32)
+    reach = np.empty(held, np.float32)  # |d| of each counted hit, 0 for the others: its maximum after the loop
     zero = np.float32(0.0)
     for r0 in range(held):  # every entry of the block's samples is written here (kind in the cells' loop)
         r = np.uint64(r0)
         t6 = ray[6, r]
         h7 = ray[7, r]
         hit = (t6 >= 0.0) & (h7 >= 0.0)
-        d = np.float32(front - t6) if t6 >= 0.0 else zero
-        hd[r] = d
+        hd[r] = np.float32(front - t6) if t6 >= 0.0 else zero
         ht[r] = np.int32(h7) if hit else np.int32(-1)
-        hb[r, 0] = np.float32(ray[8, r]) if hit else zero
-        hb[r, 1] = np.float32(ray[9, r]) if hit else zero
+    for r0 in range(held):
+        r = np.uint64(r0)
+        hit = ht[r] >= 0
+        hb[b0 + np.uint64(2) * r] = np.float32(ray[8, r]) if hit else zero
+        hb[b0 + np.uint64(2) * r + np.uint64(1)] = np.float32(ray[9, r]) if hit else zero
+    for r0 in range(held):
+        r = np.uint64(r0)
+        hit = ht[r] >= 0
         kind = np.int8(1) if hit else hk[r]
         hk[r] = kind
         counted = (tx[r] >= 0) & (kind != NOT_CAST)
         n_cast += 1 if counted else 0
         ch = counted & hit
+        d = hd[r]
         n_front += 1 if ch & (d > 0) else 0
         n_back += 1 if ch & (not (d > 0)) else 0
-        most = max(most, abs(d) if ch else zero)
+    for r0 in range(held):
+        r = np.uint64(r0)
+        ch = (ht[r] >= 0) & (tx[r] >= 0) & (hk[r] != NOT_CAST)
+        d = hd[r]
+        reach[r] = abs(d) if ch else zero
         x = (d + hist_back) * hist_scale
         k = min(np.int32(x) if x > 0 else np.int32(0), np.int32(bins - 1))
         bin_of[r] = k if ch else np.int32(-1)
+    most = max(most, _largest(reach))
     run_bin = 0
     run_n = 0
     for r in range(held):
