@@ -10,7 +10,7 @@ a region of L's sample grid found two ways, each proven to hold every such sampl
   triangle near the plane, and bounded for one far off it, where the margin fails: Spot, whose rays of 0.06
   reach its legs and ears from low triangles 0.1 across whose normals turn 20° and more.
 
-The samples in both regions' boxes, row by row within the smaller region (`_span`; a box of at most _SMALL_BOX
+The samples in both regions' boxes, row by row within the smaller region (`_spans`; a box of at most _SMALL_BOX
 cells whole, a narrow one as one gathered vector), get the walk's own exact test: about 5 tests per sample on
 the sphere at 2048² (3.3 within the spans, which cost more than the tests they spared), 1.9 on Spot at 2048²
 with 16 samples (36.7 with the projection's box alone). A sample whose ray has hit the surface above a high
@@ -587,7 +587,7 @@ def _box(pa, pb, pc, low, fr, corners, reach, inv_c, ku, kv, lean, shape):
       foot P(b) + h·τ(b), τ = N's part in the plane over n·N. As b runs over L, τ(b) runs over the triangle
       of the corners' τ_i (a projective image of L), and h over the corners' heights, clipped to the reach;
       lean (3, 2) holds the τ_i in sample cells.
-    The smaller region's triangle and growth go to shape[:8], for `_span`, and H's top to shape[8]: the
+    The smaller region's triangle and growth go to shape[:8], for `_spans`, and H's top to shape[8]: the
     largest height over L's plane of any point that can be hit, or inf where it is above the plane. ku, kv:
     sample cells per unit length in L's plane along the grid's two axes (the norms of the rows of M·B); inv_c: a
     little more than 1 / c_min."""
@@ -671,7 +671,7 @@ _SHAPE_FAR = 1e6  # shapes reaching farther than this many cells from their box 
 @njit(cache=True, nogil=True, inline="always")
 def _keep_shape(shape, c_lo, r_lo, out):
     """shape (`_box`) relative to its box's corner, in float32, grown to cover the rounding; a growth of inf
-    where it would not fit (`_span` then gives whole rows)."""
+    where it would not fit (`_spans` then gives whole rows)."""
     big = 0.0
     for j in range(3):
         big = max(big, abs(shape[2 * j] - c_lo), abs(shape[2 * j + 1] - r_lo))
@@ -688,32 +688,50 @@ def _keep_shape(shape, c_lo, r_lo, out):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _span(shape, y):
-    """The columns (relative to the box) of shape's cells in row y (relative): its triangle's extent over
-    the rows [y − gv, y + 1 + gv], grown by gu. Returns (first, last), last < first if none."""
+def _spans(shape, y0, count, first, last):
+    """The columns (relative to the box) of shape's cells in rows y0 .. y0 + count − 1 (relative): in each row y,
+    its triangle's extent over the rows [y − gv, y + 1 + gv], grown by gu, into first[:count] and last[:count]
+    (last < first where there is none).
+
+    Every value is computed and then chosen, for all of a box's rows at once: row by row, with branches and six
+    divisions, the spans cost about as much as the tests they spared (a band of a 16-sample Spot bake: 0.115 spans
+    and 2.9 tests a sample); this way that band's cast took 10 to 12% less CPU time, the same spans."""
     gu = np.float64(shape[6])
     if not (gu < math.inf):
-        return -(1 << 30), 1 << 30
-    ya = y - np.float64(shape[7])
-    yb = y + 1.0 + np.float64(shape[7])
-    lo = math.inf
-    hi = -math.inf
-    for j in range(3):
-        px, py = np.float64(shape[2 * j]), np.float64(shape[2 * j + 1])
-        if py >= ya and py <= yb:
-            lo = min(lo, px)
-            hi = max(hi, px)
-        k = (j + 1) % 3
-        qx, qy = np.float64(shape[2 * k]), np.float64(shape[2 * k + 1])
-        if py != qy:
+        for r in range(count):
+            first[r] = -(1 << 30)
+            last[r] = 1 << 30
+        return
+    gv = np.float64(shape[7])
+    ax, ay = np.float64(shape[0]), np.float64(shape[1])
+    bx, by = np.float64(shape[2]), np.float64(shape[3])
+    cx, cy = np.float64(shape[4]), np.float64(shape[5])
+    inf = math.inf
+    for r0 in range(count):
+        r = np.uint64(r0)
+        y = np.float64(y0 + r0)
+        ya = y - gv
+        yb = y + 1.0 + gv
+        lo = inf
+        hi = -inf
+        for px, py, qx, qy in ((ax, ay, bx, by), (bx, by, cx, cy), (cx, cy, ax, ay)):
+            inside = (py >= ya) & (py <= yb)  # the corner
+            lo = min(lo, px if inside else inf)
+            hi = max(hi, px if inside else -inf)
+            sloped = py != qy  # the edge to the next corner, where it crosses the rows' bounds
+            dy = qy - py if sloped else 1.0
+            e_lo = min(py, qy)
+            e_hi = max(py, qy)
             for yy in (ya, yb):
-                if (yy >= min(py, qy)) and (yy <= max(py, qy)):
-                    x = px + (yy - py) * (qx - px) / (qy - py)
-                    lo = min(lo, x)
-                    hi = max(hi, x)
-    if not (lo <= hi):
-        return 0, -1
-    return int(math.floor(lo - gu)), int(math.floor(hi + gu))
+                x = px + (yy - py) * (qx - px) / dy
+                on = sloped & (yy >= e_lo) & (yy <= e_hi)
+                lo = min(lo, x if on else inf)
+                hi = max(hi, x if on else -inf)
+        ok = lo <= hi
+        f_lo = math.floor(lo - gu) if ok else 0.0
+        f_hi = math.floor(hi + gu) if ok else -1.0
+        first[r] = np.int64(f_lo)
+        last[r] = np.int64(f_hi)
 
 
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
@@ -985,6 +1003,8 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
     ray = np.empty((10, held + 1))
     ray[:, held] = 0.0
     ray[6, held] = -1.0  # a spare column without a ray, the padding of a narrow box's gathered tests
+    span_lo = np.empty(rb - ra, np.int64)  # a box's spans in the block's rows (`_spans`)
+    span_hi = np.empty(rb - ra, np.int64)
     q_at = np.empty(_SMALL_BOX + 4, np.int64)
     q_ray = np.empty((7, _SMALL_BOX + 4))
     q_ok = np.empty(_SMALL_BOX + 4, np.bool_)
@@ -1103,14 +1123,15 @@ def _cast_block(f_row, held, ra, rb, ja, row_ia, row_ib, boxes, shapes, p_a, tri
                     ray[8, r] = q_hit[1, q]
                     ray[9, r] = q_hit[2, q]
             continue
+        if not small:  # (the test is exact: the spans only spare tests)
+            _spans(shapes[p], r_lo - boxes[p, 2], r_hi - r_lo + 1, span_lo, span_hi)
         for j in range(r_lo, r_hi + 1):
             first_col = row_ia[j - ja]
             lo = max(c_lo, first_col)
             hi = min(c_hi, row_ib[j - ja] - 1)
-            if not small:  # (the test is exact: the span only spares tests)
-                ia, ib = _span(shapes[p], j - boxes[p, 2])
-                lo = max(lo, boxes[p, 0] + ia)
-                hi = min(hi, boxes[p, 0] + ib)
+            if not small:
+                lo = max(lo, boxes[p, 0] + span_lo[j - r_lo])
+                hi = min(hi, boxes[p, 0] + span_hi[j - r_lo])
             shift = row_first[j - ra] - first_col
             for r0 in range(lo + shift, hi + shift + 1):
                 # a ray keeps its best unless this triangle is nearer. Each entry is read before any store and the

@@ -1,4 +1,6 @@
 """The cast by footprint (baker.footprint) against brute force and against the voxel walk it replaces."""
+import math
+
 import numpy as np
 import pytest
 
@@ -351,3 +353,45 @@ def test_too_many_pairs_leave_the_cast_to_the_walk(sphere_pair, monkeypatch):
     assert by_footprint.report["cast"]["method"] == "footprint" and walked.report["cast"] == {"method": "walk"}
     assert walked.report["grid"] is not None
     np.testing.assert_array_equal(by_footprint.images["normal"], walked.images["normal"])
+
+
+def span_by_rule(shape, y):
+    """A box's span in row y as its docstring states it, branch by branch: the extent of the triangle
+    shape[:6] over the rows [y - gv, y + 1 + gv] (its corners within them, its edges where they cross their
+    bounds), grown by gu; (0, -1) for none, every column for an infinite gu."""
+    gu, gv = float(shape[6]), float(shape[7])
+    if not gu < math.inf:
+        return -(1 << 30), 1 << 30
+    ya, yb = y - gv, y + 1.0 + gv
+    xs = []
+    corners = [(float(shape[2 * j]), float(shape[2 * j + 1])) for j in range(3)]
+    for j, (px, py) in enumerate(corners):
+        if ya <= py <= yb:
+            xs.append(px)
+        qx, qy = corners[(j + 1) % 3]
+        if py != qy:
+            for yy in (ya, yb):
+                if min(py, qy) <= yy <= max(py, qy):
+                    xs.append(px + (yy - py) * (qx - px) / (qy - py))
+    if not xs:
+        return 0, -1
+    return math.floor(min(xs) - gu), math.floor(max(xs) + gu)
+
+
+def test_spans_are_the_rule_row_by_row():
+    rng = np.random.default_rng(9)
+    shapes = rng.uniform(-20, 40, (300, 9)).astype(np.float32)
+    shapes[:, 6:8] = rng.uniform(0, 3, (300, 2))
+    shapes[10:20, 1] = shapes[10:20, 3]  # a flat edge
+    shapes[20:30, 1] = shapes[20:30, 3] = shapes[20:30, 5]  # a flat triangle
+    shapes[30:35, 6] = np.inf  # whole rows
+    shapes[35:40, 7] = 0.0
+    first, last = np.empty(80, np.int64), np.empty(80, np.int64)
+    empty = 0
+    for shape in shapes:
+        y0 = int(rng.integers(-30, 10))
+        footprint._spans(shape, y0, 80, first, last)
+        want = [span_by_rule(shape, y) for y in range(y0, y0 + 80)]
+        assert list(zip(first.tolist(), last.tolist())) == want
+        empty += sum(b < a for a, b in want)
+    assert empty > 1000  # rows above and below the triangles too
