@@ -17,8 +17,9 @@ and filtered by a parallel numba kernel, then the scanline bytes are deflated in
 pool (zlib releases the GIL), each chunk ending in a sync flush so that the pieces form one zlib
 stream. The Adler-32 is computed by the kernel per band of rows while the band is in cache (a
 vectorised sum, cheaper than zlib.adler32) and the band checksums are combined. Each piece is its own IDAT chunk,
-so nothing large is ever concatenated. The filter (Paeth) and zlib settings (level 1, Z_RLE) were
-chosen by measurement on baked-looking normal maps: see ``_FILTER_ISAL``, ``_FILTER_ZLIB`` and ``_ZSTRATEGY``.
+so nothing large is ever concatenated. The filter (up under ISA-L, Paeth under zlib) and zlib settings (level 1,
+Z_RLE) were chosen by measurement on baked-looking normal maps: see ``_FILTER_ISAL``, ``_FILTER_ZLIB`` and
+``_ZSTRATEGY``. The deflate threads are kept from image to image (``_deflate_pool``).
 
 OpenEXR, Pillow and pypng are never imported here at module level; only ``exr`` imports OpenEXR.
 """
