@@ -4,8 +4,7 @@ Runs whole `meshbake bake` commands (process start, imports, mesh loading and en
 reports the median wall time of several runs, the peak RSS and rays per second, and the stage profile of the
 last run. With --vs-blender PYTHON (a virtual environment's python that has bpy 5.0.1), Blender bakes the same
 pair in the same run, as many times as ours, each of its runs right after one of ours, and the ratio of the
-medians is printed. Results go to
-bench-results/<timestamp>.json and are compared with the previous file there.
+medians is printed. Results go to bench-results/<timestamp>.json and are compared with the previous file there.
 
 Each case is timed twice: cold (a fresh process) and warm (the same command served by `meshbake daemon`).
 

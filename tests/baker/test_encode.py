@@ -1,7 +1,7 @@
 """baker.encode: decoded with other libraries (pypng, Pillow, OpenEXR) and checked against closed forms."""
 import io
-import os
 import math
+import os
 import signal
 import struct
 import subprocess
