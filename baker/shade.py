@@ -41,6 +41,7 @@ def _shade_normals(hit_tri, hit_bary, frag_tri, frag_bary, high_nrm, low_nrm, lo
         return
     flip = -1.0 if green_down and space == 1 else 1.0
     one = np.float32(1.0)
+    flat_fb = frag_bary.reshape(-1)  # indexed [f, 0], the runtime row length kept the loop from vectorising
     for k in prange((n + _BLOCK - 1) // _BLOCK):
         a = k * _BLOCK
         m = min(_BLOCK, n - a)
@@ -58,14 +59,35 @@ def _shade_normals(hit_tri, hit_bary, frag_tri, frag_bary, high_nrm, low_nrm, lo
             vx, vy, vz = _blend(high_nrm, h, 1.0 - c1 - c2, c1, c2)
             hn[0, r], hn[1, r], hn[2, r] = vx, vy, vz
             hn[3, r] = 1.0 if (hit_tri[f] >= 0) & (vx * vx + vy * vy + vz * vz > 0.0) else 0.0
-            if space == 1:
-                t = frag_tri[f]
-                b1 = frag_bary[f, 0]
-                b2 = frag_bary[f, 1]
-                b0 = one - b1 - b2
-                g[0, r], g[1, r], g[2, r] = _blend(low_tan, t, b0, b1, b2)
-                g[4, r], g[5, r], g[6, r] = _blend(low_nrm, t, b0, b1, b2)
-                g[3, r] = low_sign[t, 0]
+        if space == 1:  # the low frame, run by run of samples of one low triangle, its corners then scalars: that
+            # loop vectorises (gathered sample by sample: 17.1 against 10.5 ms CPU time per 1M samples, the same frames)
+            r = 0
+            while r < m:
+                t = frag_tri[a + r]
+                e = r + 1
+                while e < m and frag_tri[a + e] == t:
+                    e += 1
+                t0x, t0y, t0z = low_tan[t, 0, 0], low_tan[t, 0, 1], low_tan[t, 0, 2]
+                t1x, t1y, t1z = low_tan[t, 1, 0], low_tan[t, 1, 1], low_tan[t, 1, 2]
+                t2x, t2y, t2z = low_tan[t, 2, 0], low_tan[t, 2, 1], low_tan[t, 2, 2]
+                m0x, m0y, m0z = low_nrm[t, 0, 0], low_nrm[t, 0, 1], low_nrm[t, 0, 2]
+                m1x, m1y, m1z = low_nrm[t, 1, 0], low_nrm[t, 1, 1], low_nrm[t, 1, 2]
+                m2x, m2y, m2z = low_nrm[t, 2, 0], low_nrm[t, 2, 1], low_nrm[t, 2, 2]
+                sg = low_sign[t, 0]
+                base = np.uint64(a)
+                for q0 in range(r, e):
+                    q = np.uint64(q0)
+                    b1 = flat_fb[np.uint64(2) * (base + q)]
+                    b2 = flat_fb[np.uint64(2) * (base + q) + np.uint64(1)]
+                    b0 = one - b1 - b2
+                    g[0, q] = b0 * t0x + b1 * t1x + b2 * t2x
+                    g[1, q] = b0 * t0y + b1 * t1y + b2 * t2y
+                    g[2, q] = b0 * t0z + b1 * t1z + b2 * t2z
+                    g[4, q] = b0 * m0x + b1 * m1x + b2 * m2x
+                    g[5, q] = b0 * m0y + b1 * m1y + b2 * m2y
+                    g[6, q] = b0 * m0z + b1 * m1z + b2 * m2z
+                    g[3, q] = sg
+                r = e
         if space == 0:
             for r in range(m):
                 l2 = hn[0, r] * hn[0, r] + hn[1, r] * hn[1, r] + hn[2, r] * hn[2, r]
@@ -105,8 +127,8 @@ def _shade_normals(hit_tri, hit_bary, frag_tri, frag_bary, high_nrm, low_nrm, lo
 def shade_normals(hit_tri, hit_bary, frags, high_normals, low_normals, low_tangents, low_signs, space: str,
                   per_vertex_bitangent: bool, green_up: bool, values: np.ndarray) -> None:
     """Write each sample's normal into values[:, 0:3] and its hit weight (1 or 0) into values[:, 3]."""
-    _shade_normals(hit_tri, hit_bary, frags.triangle, frags.bary, high_normals, low_normals, low_tangents,
-                   low_signs, SPACES[space], bool(per_vertex_bitangent), not green_up, values)
+    _shade_normals(hit_tri, hit_bary, frags.triangle, np.ascontiguousarray(frags.bary), high_normals, low_normals,
+                   low_tangents, low_signs, SPACES[space], bool(per_vertex_bitangent), not green_up, values)
 
 
 # Supersampled bakes: each (low triangle, texel) group of samples is summed first and shaded once, at the
