@@ -38,6 +38,14 @@ SOURCES = os.path.basename(os.environ["NUMBA_CACHE_DIR"])
 if "numba" in sys.modules:  # imported before us (a test runner, a notebook): tell its config too
     sys.modules["numba"].config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]
 
+# How long numba's OpenMP threads spin at the end of a parallel loop before they sleep. libgomp spins 300,000
+# turns unless it sees more threads than cores; on a shared machine a neighbour's load makes that so without
+# libgomp knowing, and the spinning threads then take the time of the one still working. Spot 2048² beside one
+# busy process on 2 cores: 0.53 s a bake at the default, 0.36 at 1,000 turns (libgomp's own value for an
+# overcommitted machine); 16 samples 2.25 against 1.44 s. Unloaded, the same within noise. libgomp reads it
+# when it is loaded, at the first parallel kernel, which comes after this import. A value set by the user stays.
+os.environ.setdefault("GOMP_SPINCOUNT", "1000")
+
 _LAZY = {
     "bake": "baker.pipeline",
     "BakeResult": "baker.pipeline",
