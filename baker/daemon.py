@@ -13,6 +13,8 @@ and working folder over a Unix socket, and streams back the output and the exit 
 - Canceling the client (Ctrl-C, a killed CI step) closes the socket, which cancels the bake.
 - It keeps the meshes it read while their files are unchanged (`baker.io.keep_loaded_meshes`, 512 MiB): the
   next bake of the same high-poly mesh skips parsing it.
+- It keeps the memory its bakes free, and faults 384 MiB of it in at start, so its first bake runs as fast as
+  the next (`baker.pipeline.reserve_heap`).
 """
 from __future__ import annotations
 
@@ -28,6 +30,7 @@ import time
 PROTOCOL = 1
 DEFAULT_IDLE = 900.0
 MESH_CACHE_BYTES = 512 << 20  # meshes kept between bakes while their files are unchanged (baker.io)
+HEAP_RESERVE_BYTES = 384 << 20  # heap faulted in at start: a Spot 2048² bake's arrays (pipeline.reserve_heap)
 
 
 def socket_path() -> str:
@@ -168,11 +171,12 @@ class Daemon:
 
     def serve(self) -> None:
         from .io import keep_loaded_meshes
-        from .pipeline import keep_freed_memory, warm_up
+        from .pipeline import keep_freed_memory, reserve_heap, warm_up
 
         keep_freed_memory()
         keep_loaded_meshes(MESH_CACHE_BYTES)
         warm_up()  # compile or load every kernel before the socket exists: a client never waits for it
+        reserve_heap(HEAP_RESERVE_BYTES)  # nor for the first bake's pages
         path = socket_path()
         os.makedirs(os.path.dirname(path), mode=0o700, exist_ok=True)
         tmp = f"{path}.{os.getpid()}"

@@ -784,6 +784,23 @@ def keep_freed_memory() -> bool:
     return _heap_kept
 
 
+def reserve_heap(nbytes: int) -> bool:
+    """Fault in nbytes of the kept heap now (after keep_freed_memory), so that a process's first bake does not.
+
+    A bake's arrays come from the heap; the first bake in a process faults every page in, and on this VM a fresh
+    page cost 3 to 25 µs (the host backs it too): the daemon's first warm Spot 2048² bake took 0.28 to
+    0.67 s against 0.22 s for the next, 16,000 to 18,000 faults. After 384 MiB reserved, 0.24 to 0.25 s and 76
+    faults; the reserve itself took 0.38 to 0.78 s, paid once at start. Returns False (and does nothing) where the
+    heap is not kept: glibc would unmap the array when it is freed.
+    """
+    if not _heap_kept or nbytes <= 0:
+        return False
+    block = np.empty(int(nbytes), np.uint8)
+    block.fill(1)  # written, not calloc'd: fresh heap is known to be zero, and calloc would touch nothing
+    del block
+    return True
+
+
 def reuse_freed_memory() -> bool:
     """For a one-shot `meshbake bake` process: the same heap settings as keep_freed_memory, so the arrays that
     one stage frees serve the next stage's instead of being unmapped and faulted in afresh, but the bands stay

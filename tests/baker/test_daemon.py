@@ -91,3 +91,26 @@ def test_every_name_of_the_interpreter_finds_the_same_daemon(tmp_path):
     code = "from baker.daemon import socket_path; print(socket_path())"
     paths = {subprocess.run([n, "-c", code], env=env, capture_output=True, text=True, check=True).stdout for n in names}
     assert len(paths) == 1, paths
+
+
+def test_a_reserved_heap_serves_the_first_big_arrays_without_faults():
+    """reserve_heap faults the pages in at once: a later 48 MiB array written whole takes (almost) no faults,
+    where without the reserve it takes one per page. Where the heap is not kept, it does nothing. (Transparent
+    huge pages off, so that a fault is one 4 KiB page: numpy asks for huge pages on big arrays, numba does not.)"""
+    code = """
+import ctypes, resource, sys
+import numpy as np
+import baker.pipeline as pipeline
+ctypes.CDLL("libc.so.6").prctl(41, 1, 0, 0, 0)  # PR_SET_THP_DISABLE
+assert not pipeline.reserve_heap(64 << 20)  # heap not kept yet
+assert pipeline.keep_freed_memory()
+if sys.argv[1] == "reserve":
+    assert pipeline.reserve_heap(64 << 20)
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+a = np.empty(48 << 20, np.uint8)
+a.fill(1)
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+    plain, reserved = (int(subprocess.run([sys.executable, "-c", code, mode], capture_output=True, text=True,
+                                          check=True).stdout) for mode in ("plain", "reserve"))
+    assert reserved < 100 and plain > (48 << 20) // 4096 // 2, (plain, reserved)
