@@ -123,39 +123,53 @@ def _label_row(labels, start, count, cols, k, y):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _mean_of_filled(out, labels, y, x, k, acc):
-    """out[y, x] <- mean of the 8-neighbours with label < k (filled before ring k), fixed order.
+def _mean_of_filled(flat_out, flat_labels, h, w, c, y, x, k):
+    """out[y, x] <- mean of the 8-neighbours with label < k (filled before ring k), fixed order; up to four channels.
 
-    Plain 2-D indexing, no row views: a view costs reference counting per texel. Up to four channels sum in
-    float64 scalars, more in `acc`: LLVM must keep an array's elements in memory, as `out` might alias them, and
-    on Spot's 2048² normal map that cost a third of the ring values' time (measured: 57 ms against 37 ms for the
-    16 rings, the same sums in the same order).
+    On the arrays' flat views with unsigned indices: no wraparound checks on each neighbour's index (Spot's
+    2048² normal map, 16 rings: 28.1 -> 25.1 ms, median of 6, the same values bit for bit). The channels sum in
+    float64 scalars: LLVM must keep an array's elements in memory, as `out` might alias them, and on that map
+    summing into an array cost a third of the ring values' time (57 against 37 ms, the same sums in the same order).
     """
+    y0 = y - 1 if y > 0 else y
+    y1 = y + 1 if y + 1 < h else y
+    x0 = x - 1 if x > 0 else x
+    x1 = x + 1 if x + 1 < w else x
+    uw = np.uint64(w)
+    uc = np.uint64(c)
+    a0 = a1 = a2 = a3 = 0.0
+    n = 0
+    for yy in range(y0, y1 + 1):
+        row = np.uint64(yy) * uw
+        for xx in range(x0, x1 + 1):
+            p = row + np.uint64(xx)
+            if flat_labels[p] < k:  # (y, x) itself is unset or k, never < k
+                n += 1
+                q = p * uc
+                a0 += flat_out[q]
+                if c > 1:
+                    a1 += flat_out[q + np.uint64(1)]
+                if c > 2:
+                    a2 += flat_out[q + np.uint64(2)]
+                if c > 3:
+                    a3 += flat_out[q + np.uint64(3)]
+    q = (np.uint64(y) * uw + np.uint64(x)) * uc
+    flat_out[q] = a0 / n
+    if c > 1:
+        flat_out[q + np.uint64(1)] = a1 / n
+    if c > 2:
+        flat_out[q + np.uint64(2)] = a2 / n
+    if c > 3:
+        flat_out[q + np.uint64(3)] = a3 / n
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _mean_of_filled_many(out, labels, y, x, k, acc):
+    """_mean_of_filled for more than four channels, summed in `acc`. Plain 2-D indexing, no row views: a view
+    costs reference counting per texel."""
     h, w, c = out.shape
     y0, y1 = max(y - 1, 0), min(y + 1, h - 1)
     x0, x1 = max(x - 1, 0), min(x + 1, w - 1)
-    if c <= 4:
-        a0 = a1 = a2 = a3 = 0.0
-        n = 0
-        for yy in range(y0, y1 + 1):
-            for xx in range(x0, x1 + 1):
-                if labels[yy, xx] < k:  # (y, x) itself is unset or k, never < k
-                    n += 1
-                    a0 += out[yy, xx, 0]
-                    if c > 1:
-                        a1 += out[yy, xx, 1]
-                    if c > 2:
-                        a2 += out[yy, xx, 2]
-                    if c > 3:
-                        a3 += out[yy, xx, 3]
-        out[y, x, 0] = a0 / n
-        if c > 1:
-            out[y, x, 1] = a1 / n
-        if c > 2:
-            out[y, x, 2] = a2 / n
-        if c > 3:
-            out[y, x, 3] = a3 / n
-        return
     for ch in range(c):
         acc[ch] = 0.0
     n = 0
@@ -174,8 +188,14 @@ def _fill_row(out, labels, start, count, cols, k, y, find_next, unset, nstart, n
     """Row y: values of its ring-k texels and, if find_next, its list of ring-(k+1) texels."""
     h, w, c = out.shape
     s = start[y]
-    for i in range(count[y]):
-        _mean_of_filled(out, labels, y, cols[s + i], k, acc)
+    if c <= 4:
+        flat_out = out.reshape(-1)  # C-contiguous: _output and pad make them so
+        flat_labels = labels.reshape(-1)
+        for i in range(count[y]):
+            _mean_of_filled(flat_out, flat_labels, h, w, c, y, cols[s + i], k)
+    else:
+        for i in range(count[y]):
+            _mean_of_filled_many(out, labels, y, cols[s + i], k, acc)
     if not find_next:
         return
     # Merge rows y-1, y, y+1 of ring k (each sorted): every ring-k column c makes c-1..c+1 a
