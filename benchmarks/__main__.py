@@ -9,6 +9,7 @@ medians is printed. Results go to bench-results/<timestamp>.json and are compare
 Each case is timed twice: cold (a fresh process) and warm (the same command served by `meshbake daemon`).
 
 usage: python -m benchmarks [--quick] [--big] [--runs N] [--only NAME ...] [--no-daemon] [--vs-blender PYTHON]
+                            [--busy N]
 """
 from __future__ import annotations
 
@@ -261,7 +262,12 @@ def main(argv=None) -> int:
     ap.add_argument("--vs-blender", metavar="PYTHON", help="python of a virtual environment with bpy 5.0.1")
     ap.add_argument("--no-daemon", action="store_true", help="skip the runs served by a warm bake daemon")
     ap.add_argument("--big", action="store_true", help="also run the 8192² memory case")
+    ap.add_argument("--busy", type=int, default=0, metavar="N",
+                    help="run N busy processes beside the whole benchmark (ours and Blender's runs alike): a shared "
+                         "machine's neighbours, on purpose")
     args = ap.parse_args(argv)
+    if args.busy < 0:
+        ap.error("--busy must be 0 or more")
     # Byte-code for our own modules, as `pip install` writes it: where PYTHONDONTWRITEBYTECODE is set, each cold
     # command would otherwise compile 26 modules from source (measured: 0.1 s), which no installed copy does.
     import compileall
@@ -270,7 +276,20 @@ def main(argv=None) -> int:
     for package in ("baker", "api", "service"):
         compileall.compile_dir(str(ROOT / package), quiet=1, rx=re.compile("node_modules"))
     cpu = cpu_model()
-    print(f"cpu: {cpu}, {os.cpu_count()} threads", flush=True)
+    print(f"cpu: {cpu}, {os.cpu_count()} threads" + (f", busy processes beside: {args.busy}" if args.busy else ""),
+          flush=True)
+    # Runs that missed the 5x bound came on a loaded machine (our warm Spot 2048² 0.62 s against 0.42 quiet,
+    # Blender's 2.50 against 2.43). One busy process on 2 cores reproduces such a load: see baker/__init__.py.
+    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.busy)]
+    try:
+        return _run(args, cpu)
+    finally:
+        for proc in busy:
+            proc.kill()
+            proc.wait()
+
+
+def _run(args, cpu: str) -> int:
     rows = []
     daemon_env = None
     if not args.no_daemon:
@@ -308,13 +327,16 @@ def main(argv=None) -> int:
     previous = sorted(RESULTS.glob("bench-*.json"))
     path = RESULTS / time.strftime("bench-%Y%m%d-%H%M%S.json")
     path.write_text(json.dumps({"machine": os.uname().nodename, "cpu": cpu, "cpus": os.cpu_count(),
-                                "cold_start": cold, "rows": rows}, indent=2))
+                                "busy": args.busy, "cold_start": cold, "rows": rows}, indent=2))
     if previous:
         last = json.loads(previous[-1].read_text())
         old = {r["case"]: r for r in last["rows"]}
         if last.get("cpu") != cpu:
             which = f"came from another CPU ({last['cpu']})" if "cpu" in last else "do not name their CPU"
             print(f"the last results ({previous[-1].name}) {which}: compare ratios against Blender, not times")
+        if last.get("busy", 0) != args.busy:
+            print(f"the last results ({previous[-1].name}) ran beside {last.get('busy', 0)} busy processes, these "
+                  f"beside {args.busy}: compare ratios against Blender, not times")
         for r in rows:
             if r["case"] in old:
                 print(f"{r['case']:<20} {old[r['case']]['median_s']:.3f} s → {r['median_s']:.3f} s "
